@@ -1,0 +1,1 @@
+"""Rig composition, clock, engagement sequencer, safety and the command line."""

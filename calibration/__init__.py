@@ -1,0 +1,1 @@
+"""Dead-weight calibration of the telemetry torque sensor: points, fits, files."""

@@ -1,0 +1,4 @@
+"""Device interfaces (Protocols) and real transports for the rig's four devices.
+
+Filled in by the hardware-abstraction work; see ../docs/decisions.md.
+"""

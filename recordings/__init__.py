@@ -1,0 +1,1 @@
+"""MCAP recording, reading, Rerun export and replay of bench runs."""

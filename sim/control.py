@@ -1,0 +1,189 @@
+"""Shift control of thesis ch. 5 and 9.4: the five SHIFT phases, torque and speed profiles."""
+
+from __future__ import annotations
+
+import math
+
+from sim.contact import step
+from sim.jit import inline, kernel
+from sim.layout import (
+    D_FDIR,
+    D_GEAR,
+    D_HEADT,
+    D_INTEG,
+    D_KG,
+    D_LOCK,
+    D_MODE,
+    D_NUDGING,
+    D_PHASE,
+    D_PHI0,
+    D_SGN,
+    D_SHIFT_K,
+    D_SIDE,
+    D_T0,
+    D_T_IV,
+    D_T_LOCK,
+    D_T_V_END,
+    D_TGOAL,
+    D_TM,
+    D_TSTART,
+    D_WG0,
+    DT,
+    DW_THR,
+    EV_NUDGE,
+    EV_PHASE,
+    G1,
+    KI,
+    KP,
+    M_DCHAM,
+    M_DHEAD,
+    M_FREE,
+    M_RHEAD,
+    NUDGE_AFTER,
+    NUDGE_T,
+    PROFILE,
+    RESTORE,
+    RING_PHASE,
+    SP_PH,
+    T_DEM,
+    TH_R,
+    TH_S,
+    TLIM,
+    TQ_PH,
+    W_GIN,
+    W_S,
+)  # fmt: skip
+from sim.synchronizer import _log
+
+PROFILE_STEP, PROFILE_BUMP = 0, 1
+
+
+@inline
+def torque_down(t0_nm: float, x: float, profile: int) -> float:
+    """Torque reduction from t0_nm, x = (t - t_q0) / t_q1 in [0, 1]: eq. 5.1 or eq. 9.27."""
+    if x >= 1.0:
+        return 0.0
+    if profile == PROFILE_BUMP:
+        return math.e * t0_nm * math.exp(-1.0 / (1.0 - x * x))  # A = e T: starts at T
+    return t0_nm * (1.0 - step(x, 0.0, 1.0, 0.0, 1.0))
+
+
+@inline
+def torque_up(goal_nm: float, x: float, profile: int) -> float:
+    """Torque restoration to goal_nm: eq. 5.1 (re-instatement) or eq. 9.27 (recovery)."""
+    if x >= 1.0:
+        return goal_nm
+    if profile == PROFILE_BUMP:
+        return goal_nm - math.e * goal_nm * math.exp(-1.0 / (1.0 - x * x))
+    return goal_nm * step(x, 0.0, 1.0, 0.0, 1.0)
+
+
+@kernel
+def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:  # type: ignore[no-untyped-def]
+    """Set motor torque and shift force for this step: SHIFT phases I-V of ch. 9.4."""
+    phase = int(d[D_PHASE])
+    k = int(d[D_SHIFT_K])
+    profile = int(p[PROFILE])
+    tm = d[D_TM]
+    if phase == 0:
+        tm = d[D_TGOAL]
+        if k < shift_to.shape[0] and t >= shift_t[k]:
+            phase = 1
+            d[D_T0] = t
+            d[D_TSTART] = tm
+            _log(ev, cnt, t, EV_PHASE, 1.0)
+    if phase == 1:
+        # (I) Motor torque reduction, eq. 5.1 / 9.27.
+        x = (t - d[D_T0]) / p[TQ_PH]
+        tm = torque_down(d[D_TSTART], x, profile)
+        if x >= 1.0:
+            # (II) Release the synchronizer: the sleeve is pulled back to neutral.
+            phase = 2
+            tm = 0.0
+            d[D_FDIR] = -1.0
+            d[D_LOCK] = 0.0
+            d[D_MODE] = M_FREE
+            _log(ev, cnt, t, EV_PHASE, 2.0)
+    elif phase == 2:
+        tm = 0.0
+        if d[D_MODE] == 6.0:  # M_NEUTRAL
+            # (III) Active speed synchronisation on the target gear.
+            g = int(shift_to[k])
+            d[D_GEAR] = g
+            d[D_FDIR] = 0.0
+            d[D_KG] = 0.0
+            d[D_SIDE] = 0.0
+            wg0 = y[W_GIN] / p[G1 + g]
+            d[D_WG0] = wg0
+            d[D_SGN] = 1.0 if wg0 >= y[W_S] else -1.0
+            d[D_INTEG] = 0.0
+            d[D_T0] = t
+            phase = 3
+            _log(ev, cnt, t, EV_PHASE, 3.0)
+    elif phase == 3:
+        g = int(d[D_GEAR])
+        gam = p[G1 + g]
+        w_g = y[W_GIN] / gam
+        w_s = y[W_S]
+        target = w_s + d[D_SGN] * p[DW_THR]
+        # Speed profile of eq. 9.28, tracked by the PI loop of Fig. 5.2.
+        ref = d[D_WG0] + (target - d[D_WG0]) * step(t, d[D_T0], d[D_T0] + p[SP_PH], 0.0, 1.0)
+        err = gam * (ref - w_g)
+        tm = p[KP] * err + p[KI] * d[D_INTEG]
+        if abs(tm) < p[TLIM] or tm * err < 0.0:
+            d[D_INTEG] += err * p[DT]  # conditional integration: no wind-up at the limit
+        if abs(w_g - w_s) <= p[DW_THR]:
+            # (IV) Engage: motor torque zero, shift force on (L = 1, transition z0).
+            phase = 4
+            tm = 0.0
+            d[D_FDIR] = 1.0
+            d[D_MODE] = M_FREE
+            d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] - p[RING_PHASE]
+            d[D_KG] = 0.0
+            d[D_HEADT] = 0.0
+            d[D_T_IV] = t
+            _log(ev, cnt, t, EV_PHASE, 4.0)
+    elif phase == 4:
+        tm = 0.0
+        mode = d[D_MODE]
+        on_tooth = mode == M_RHEAD or mode == M_DHEAD or mode == M_DCHAM
+        if d[D_NUDGING] == 0.0 and d[D_HEADT] > p[NUDGE_AFTER]:
+            # Head-on-head (Fig. 9.3f): the motor turns the dog gear off the tooth tip,
+            # and keeps turning it until the prong has slid off the dog tooth.
+            d[D_NUDGING] = 1.0
+            d[D_INTEG] = 0.0
+            _log(ev, cnt, t, EV_NUDGE, d[D_SGN])
+        elif not on_tooth:
+            d[D_NUDGING] = 0.0
+        if d[D_NUDGING] > 0.0:
+            # Back into speed mode, holding the threshold speed difference, with the torque
+            # capped so the dog gear is turned gently rather than kicked.
+            g = int(d[D_GEAR])
+            gam = p[G1 + g]
+            err = gam * (y[W_S] + d[D_SGN] * p[DW_THR]) - y[W_GIN]
+            tm = p[KP] * err + p[KI] * d[D_INTEG]
+            if abs(tm) < p[NUDGE_T] or tm * err < 0.0:
+                d[D_INTEG] += err * p[DT]
+            tm = max(-p[NUDGE_T], min(p[NUDGE_T], tm))
+        if d[D_LOCK] > 0.0:
+            # (V) Motor torque restoration.
+            phase = 5
+            tm = 0.0
+            d[D_T0] = t
+            d[D_T_LOCK] = t
+            d[D_TGOAL] = p[T_DEM] if p[RESTORE] > 0.0 else 0.0
+            _log(ev, cnt, t, EV_PHASE, 5.0)
+    elif phase == 5:
+        x = (t - d[D_T0]) / p[TQ_PH]
+        tm = torque_up(d[D_TGOAL], x, profile)
+        if x >= 1.0:
+            phase = 0
+            d[D_T_V_END] = t
+            d[D_SHIFT_K] = k + 1
+            _log(ev, cnt, t, EV_PHASE, 0.0)
+    if tm > p[TLIM]:
+        tm = p[TLIM]
+    elif tm < -p[TLIM]:
+        tm = -p[TLIM]
+    d[D_TM] = tm
+    d[D_PHASE] = phase

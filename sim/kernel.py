@@ -1,0 +1,160 @@
+"""The compiled fixed-step integrator: one loop for simulate() and Plant.step().
+
+Semi-implicit (symplectic) Euler at a fixed step (default 20 us): rates from the
+right-hand side, then positions from the new rates. The discrete logic (shift control,
+axial mode, stage labels) runs at step boundaries, never inside the right-hand side.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim import powertrain as pt
+from sim.control import shift_control
+from sim.jit import inline, kernel
+from sim.layout import (
+    CA,
+    CM,
+    CT,
+    D_EXT,
+    D_FDIR,
+    D_FEXT,
+    D_GEAR,
+    D_LOCK,
+    D_MODE,
+    D_PHASE,
+    D_STAGE,
+    D_SUB,
+    D_TM,
+    D_TM_EXT,
+    DT,
+    FA,
+    G1,
+    GD,
+    J_DOUT,
+    J_GIN,
+    J_H,
+    J_M,
+    J_R,
+    J_S,
+    J_V,
+    M_FREE,
+    M_S,
+    NCH,
+    NPOS,
+    NX,
+    RW,
+    TH_GIN,
+    TH_R,
+    V_S,
+    W_DOUT,
+    W_GIN,
+    W_H,
+    W_M,
+    W_R,
+    W_S,
+    W_V,
+    X_S,
+)  # fmt: skip
+from sim.synchronizer import ring_spring, sync_torques, update_axial
+
+
+@kernel
+def rhs(y, d, p, tm: float, a) -> None:  # type: ignore[no-untyped-def]
+    """Accelerations of all degrees of freedom into a[NPOS:]; a[:NPOS] gets the rates."""
+    t_gin = pt.t_input(y, p)
+    t_sl = pt.t_output(y, p)
+    t_half = pt.t_halfshaft(y, p)
+    t_hv = pt.t_tire(y, p)
+    t_load = pt.road_load(y[W_V], p)
+    g = int(d[D_GEAR])
+    s0 = ring_spring(y, p, 0)
+    s1 = ring_spring(y, p, 1)
+    s2 = ring_spring(y, p, 2)
+    a[W_M] = (tm - t_gin - p[CM] * y[W_M]) / p[J_M]  # eq. 4.1
+    a[W_DOUT] = (p[GD] * t_sl - t_half - p[CT] * y[W_DOUT]) / p[J_DOUT]  # eq. 4.2
+    a[W_H] = (t_half - t_hv) / p[J_H]  # eq. 4.3
+    a[W_V] = (t_hv - t_load) / p[J_V]  # eq. 4.4
+    reflected = s0 / p[G1] + s1 / p[G1 + 1] + s2 / p[G1 + 2]  # ring springs on the dog gears
+    a[W_R] = -s0 / p[J_R]  # eqs. 9.2 / 4.33 for every ring not in contact
+    a[W_R + 1] = -s1 / p[J_R]
+    a[W_R + 2] = -s2 / p[J_R]
+    if g >= 0 and d[D_LOCK] > 0.0:
+        gam = p[G1 + g]
+        s_g = s0 if g == 0 else (s1 if g == 1 else s2)
+        # Stage 6, eq. 9.25: the target ring's spring is internal to the locked body.
+        num = t_gin - t_sl / gam + reflected - s_g / gam
+        acc = num / (p[J_GIN] + (p[J_S] + p[J_R]) / (gam * gam))
+        a[W_GIN] = acc
+        a[W_S] = acc / gam
+        a[W_R + g] = acc / gam
+    else:
+        ts, tr, tg = sync_torques(y, d, p)
+        gam = p[G1 + g] if g >= 0 else 1.0
+        a[W_GIN] = (t_gin + reflected + tg / gam) / p[J_GIN]  # eqs. 9.3, 9.12, 9.15, 9.19, 9.22
+        a[W_S] = (-t_sl + ts) / p[J_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20
+        if g >= 0:
+            a[W_R + g] += tr / p[J_R]  # eqs. 9.11, 9.14, 9.18, 9.21
+    fdir = d[D_FDIR]
+    if int(d[D_MODE]) == M_FREE and fdir != 0.0:
+        a[V_S] = (fdir * p[FA] - p[CA] * y[V_S]) / p[M_S]  # eqs. 9.4, 9.16, 9.23
+    else:
+        a[V_S] = 0.0
+    for j in range(NPOS):
+        a[j] = y[NPOS + j]
+
+
+@inline
+def _record(y, d, p, t: float, row) -> None:  # type: ignore[no-untyped-def]
+    row[0] = t
+    row[1] = y[W_M]
+    row[2] = y[W_GIN]
+    row[3] = y[W_S]
+    row[4] = y[W_R]
+    row[5] = y[W_R + 1]
+    row[6] = y[W_R + 2]
+    row[7] = y[W_GIN] / p[G1]
+    row[8] = y[W_GIN] / p[G1 + 1]
+    row[9] = y[W_GIN] / p[G1 + 2]
+    row[10] = pt.t_halfshaft(y, p)
+    row[11] = pt.t_output(y, p)
+    row[12] = y[X_S]
+    row[13] = d[D_TM]
+    row[14] = d[D_STAGE]
+    row[15] = d[D_SUB]
+    row[16] = d[D_PHASE]
+    row[17] = pt.jerk(y, p)
+    row[18] = y[W_V] * p[RW]
+    g = int(d[D_GEAR])
+    row[19] = y[TH_R + g] - y[TH_GIN] / p[G1 + g] if g >= 0 else 0.0
+
+
+@kernel
+def run(
+    y, d, p, t: float, n_steps: int, rec_every: int, rec, k_rec: int, ev, cnt, shift_to, shift_t
+):  # type: ignore[no-untyped-def]
+    """Integrate n_steps fixed steps from time t; return (t, rows recorded so far)."""
+    a = np.zeros(NX)
+    dt = p[DT]
+    ext = d[D_EXT] > 0.0
+    n_rows = rec.shape[0]
+    for i in range(n_steps):
+        if ext:
+            d[D_TM] = d[D_TM_EXT]
+            d[D_FDIR] = d[D_FEXT]
+        else:
+            shift_control(y, d, p, t, shift_to, shift_t, ev, cnt)
+        rhs(y, d, p, d[D_TM], a)
+        for j in range(NPOS, NX):
+            y[j] += dt * a[j]
+        for j in range(NPOS):
+            y[j] += dt * y[NPOS + j]
+        t += dt
+        update_axial(y, d, p, t, ev, cnt)
+        if (i + 1) % rec_every == 0 and k_rec < n_rows:
+            _record(y, d, p, t, rec[k_rec])
+            k_rec += 1
+    return t, k_rec
+
+
+__all__ = ["NCH", "rhs", "run"]

@@ -1,0 +1,227 @@
+"""Simulation result: named channels, stage/phase events, and per-shift metrics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sim import layout as L
+
+PHASE_NAMES = {1: "I", 2: "II", 3: "III", 4: "IV", 5: "V"}
+SUBSTATE_NAMES = {0: "", 1: "a", 2: "b", 3: "c"}
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A timestamped discrete event of the run."""
+
+    t_s: float
+    kind: str  # "stage", "phase", "lock", "nudge"
+    value: str
+
+
+@dataclass(frozen=True, slots=True)
+class PhaseMetrics:
+    """Half-shaft torque peak, max |jerk| and duration of one SHIFT phase."""
+
+    name: str
+    start_s: float
+    end_s: float
+    torque_peak_nm: float
+    max_jerk_mps3: float
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the phase."""
+        return self.end_s - self.start_s
+
+
+@dataclass(frozen=True, slots=True)
+class ShiftMetrics:
+    """Metrics of one gear shift (ch. 4.4 and 9.5)."""
+
+    from_gear: int
+    to_gear: int
+    engaged: bool
+    start_s: float
+    engage_start_s: float
+    lock_s: float
+    end_s: float
+    torque_peak_nm: float
+    max_jerk_mps3: float
+    phases: tuple[PhaseMetrics, ...]
+
+    @property
+    def engaging_time_s(self) -> float:
+        """Sleeve leaving neutral in phase IV until stage 6 (nan if it never locked)."""
+        return self.lock_s - self.engage_start_s if self.engaged else float("nan")
+
+    @property
+    def shift_time_s(self) -> float:
+        """Start of phase I to the end of phase V (nan if the shift did not finish)."""
+        return self.end_s - self.start_s
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (keys as the CLI prints them)."""
+        return {
+            "from_gear": self.from_gear,
+            "to_gear": self.to_gear,
+            "engaged": self.engaged,
+            "max_jerk_mps3": _num(self.max_jerk_mps3),
+            "torque_peak_nm": _num(self.torque_peak_nm),
+            "engaging_time_s": _num(self.engaging_time_s),
+            "shift_time_s": _num(self.shift_time_s),
+            "phases": {
+                ph.name: {
+                    "torque_peak_nm": _num(ph.torque_peak_nm),
+                    "max_jerk_mps3": _num(ph.max_jerk_mps3),
+                    "duration_s": _num(ph.duration_s),
+                }
+                for ph in self.phases
+            },
+        }
+
+
+def _num(v: float) -> float | None:
+    return None if not np.isfinite(v) else float(v)
+
+
+@dataclass(slots=True)
+class Result:
+    """Channels sampled at a fixed period, events, and metrics of every shift."""
+
+    channels: dict[str, np.ndarray]
+    units: dict[str, str]
+    events: list[Event]
+    shifts: list[ShiftMetrics] = field(default_factory=list)
+    events_dropped: int = 0
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times (s)."""
+        return self.channels["t"]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.channels[name]
+
+    def stage_sequence(self) -> list[int]:
+        """Stages in the order they were entered (repeats of the same stage collapsed)."""
+        seq: list[int] = []
+        for ev in self.events:
+            if ev.kind == "stage":
+                s = int(ev.value[0])
+                if not seq or seq[-1] != s:
+                    seq.append(s)
+        return seq
+
+    def summary(self) -> dict[str, Any]:
+        """Metrics as one JSON-ready dict: the single shift's keys, plus every shift."""
+        if not self.shifts:
+            return {"engaged": False, "shifts": []}
+        if len(self.shifts) == 1:
+            out = self.shifts[0].to_dict()
+        else:
+            out = {
+                "engaged": all(s.engaged for s in self.shifts),
+                "max_jerk_mps3": _num(max(s.max_jerk_mps3 for s in self.shifts)),
+                "torque_peak_nm": _num(max(s.torque_peak_nm for s in self.shifts)),
+                "engaging_time_s": _num(sum(s.engaging_time_s for s in self.shifts)),
+                "shift_time_s": _num(sum(s.shift_time_s for s in self.shifts)),
+            }
+        out["shifts"] = [s.to_dict() for s in self.shifts]
+        return out
+
+
+def decode_events(ev: np.ndarray, n: int) -> list[Event]:
+    """Turn the kernel's event array into Event objects."""
+    out: list[Event] = []
+    for t, code, value in ev[: min(n, ev.shape[0])]:
+        c = int(code)
+        if c == L.EV_STAGE:
+            v = round(value)
+            out.append(Event(float(t), "stage", f"{v // 10}{SUBSTATE_NAMES[v % 10]}"))
+        elif c == L.EV_PHASE:
+            out.append(Event(float(t), "phase", PHASE_NAMES.get(int(value), "0")))
+        elif c == L.EV_LOCK:
+            out.append(Event(float(t), "lock", f"gear {int(value)}"))
+        elif c == L.EV_NUDGE:
+            out.append(Event(float(t), "nudge", f"{value:+.0f}"))
+    return out
+
+
+def _window_stats(t: np.ndarray, torque: np.ndarray, jerk: np.ndarray, a: float, b: float):  # type: ignore[no-untyped-def]
+    m = (t >= a) & (t <= b)
+    if not m.any():
+        return float("nan"), float("nan")
+    return float(np.max(np.abs(torque[m]))), float(np.max(np.abs(jerk[m])))
+
+
+def shift_metrics(
+    channels: dict[str, np.ndarray], events: list[Event], gears: tuple[int, ...], post_s: float
+) -> list[ShiftMetrics]:
+    """Split the run into shifts by their phase events and measure each one."""
+    t = channels["t"]
+    torque = channels["t_halfshaft"]
+    jerk = channels["jerk"]
+    t_end_run = float(t[-1]) if t.size else 0.0
+    phase_ev = [(e.t_s, e.value) for e in events if e.kind == "phase"]
+    lock_ev = [e.t_s for e in events if e.kind == "lock"]
+    out: list[ShiftMetrics] = []
+    i = 0
+    for k in range(len(gears) - 1):
+        while i < len(phase_ev) and phase_ev[i][1] != "I":
+            i += 1
+        if i >= len(phase_ev):
+            break
+        starts: dict[str, float] = {}
+        j = i
+        while j < len(phase_ev):
+            ts, name = phase_ev[j]
+            if name == "I" and starts:
+                break
+            starts.setdefault(name, ts)
+            j += 1
+            if name == "0":
+                break
+        i = j
+        order = ["I", "II", "III", "IV", "V", "0"]
+        present = [n for n in order if n in starts]
+        phases = []
+        for a_name, b_name in zip(present, [*present[1:], None], strict=False):
+            a = starts[a_name]
+            b = starts[b_name] if b_name is not None else t_end_run
+            if a_name == "0":
+                continue
+            tp, jm = _window_stats(t, torque, jerk, a, b)
+            phases.append(PhaseMetrics(a_name, a, b, tp, jm))
+        t_iv = starts.get("IV", float("nan"))
+        t_lock = (
+            next((lt for lt in lock_ev if lt >= t_iv), float("nan"))
+            if "IV" in starts
+            else float("nan")
+        )
+        engaged = bool(np.isfinite(t_lock))
+        if engaged:
+            win_end = min(t_lock + post_s, t_end_run)
+        else:
+            win_end = t_end_run
+        tp, jm = (
+            _window_stats(t, torque, jerk, t_iv, win_end) if "IV" in starts else (float("nan"),) * 2
+        )
+        out.append(
+            ShiftMetrics(
+                from_gear=gears[k],
+                to_gear=gears[k + 1],
+                engaged=engaged,
+                start_s=starts["I"],
+                engage_start_s=t_iv,
+                lock_s=t_lock,
+                end_s=starts.get("0", float("nan")),
+                torque_peak_nm=tp,
+                max_jerk_mps3=jm,
+                phases=tuple(phases),
+            )
+        )
+    return out

@@ -1,0 +1,157 @@
+"""Shift scenarios and the initial state they start from."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim import layout as L
+from sim.params import ParameterError, Params
+
+PROFILES = ("step", "bump")
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """One or more gear shifts of the vehicle powertrain.
+
+    ``gears`` is the path, 1-based: (1, 2) is a 1->2 upshift, (1, 2, 3, 2, 1) the
+    multi-shift of Figs. 6.4-6.8. The run starts engaged in ``gears[0]`` with the motor at
+    ``motor_rpm`` delivering the demand torque, the first shift begins after ``lead_s``
+    and each later one no earlier than ``spacing_s`` after the one before.
+    """
+
+    gears: tuple[int, ...] = (1, 2)
+    motor_rpm: float = 1800.0
+    profile: str = "step"
+    restore: bool = True
+    lead_s: float = 0.05
+    spacing_s: float = 1.5
+    tail_s: float = 0.1
+    max_duration_s: float = 0.0
+    params: Params = field(default_factory=Params)
+
+    def __post_init__(self) -> None:
+        if len(self.gears) < 2:
+            raise ParameterError(f"scenario.gears = {self.gears!r}: need at least two gears")
+        for g in self.gears:
+            if g not in (1, 2, 3):
+                raise ParameterError(f"scenario.gears: unknown gear {g!r}; gears are 1, 2, 3")
+        for a, b in zip(self.gears, self.gears[1:], strict=False):
+            if a == b:
+                raise ParameterError(f"scenario.gears = {self.gears!r}: {a} -> {b} is no shift")
+        if self.profile not in PROFILES:
+            raise ParameterError(
+                f"scenario.profile = {self.profile!r}: must be one of {', '.join(PROFILES)}"
+            )
+        if not (0.0 < self.motor_rpm <= 12000.0):
+            raise ParameterError(
+                f"scenario.motor_rpm = {self.motor_rpm}: must be in (0, 12000] rpm"
+            )
+        for name in ("lead_s", "tail_s"):
+            if getattr(self, name) < 0.0:
+                raise ParameterError(f"scenario.{name} = {getattr(self, name)}: must be >= 0 s")
+        if self.spacing_s <= 0.0:
+            raise ParameterError(f"scenario.spacing_s = {self.spacing_s}: must be > 0 s")
+        if self.max_duration_s < 0.0:
+            raise ParameterError(f"scenario.max_duration_s = {self.max_duration_s}: must be >= 0 s")
+
+    @property
+    def n_shifts(self) -> int:
+        """Number of shifts in the path."""
+        return len(self.gears) - 1
+
+    @property
+    def duration_s(self) -> float:
+        """Upper bound on simulated time; the run stops earlier once the last shift is done."""
+        if self.max_duration_s > 0.0:
+            return self.max_duration_s
+        return self.lead_s + self.n_shifts * self.spacing_s + 1.0
+
+    def shift_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Target gear (0-based) and earliest start time of each shift, for the kernel."""
+        to = np.array([g - 1 for g in self.gears[1:]], dtype=np.float64)
+        t = self.lead_s + self.spacing_s * np.arange(self.n_shifts, dtype=np.float64)
+        return to, t
+
+
+def packed_params(scenario: Scenario) -> np.ndarray:
+    """Kernel parameter vector for this scenario."""
+    p = L.pack(scenario.params)
+    p[L.PROFILE] = float(PROFILES.index(scenario.profile))
+    p[L.RESTORE] = 1.0 if scenario.restore else 0.0
+    return p
+
+
+def engaged_state(
+    p: np.ndarray, gear: int, motor_rad_s: float, motor_torque_nm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """State and discrete state engaged in ``gear`` (0-based), quasi-steady under the torque.
+
+    The whole driveline accelerates uniformly under the motor torque and the road load;
+    each shaft's twist carries the torque that acceleration needs, so the run does not
+    start with a spurious torsional transient.
+    """
+    y = np.zeros(L.NX)
+    d = np.zeros(L.ND)
+    gam = p[L.G1 + gear]
+    gd = p[L.GD]
+    w_gin = motor_rad_s
+    w_s = w_gin / gam
+    w_v = w_s / gd
+    ratios = p[L.G1 : L.G1 + 3]
+    j_rings = sum(p[L.J_R] * (gam / ratios[j]) ** 2 for j in range(3) if j != gear)
+    j_tot = (
+        p[L.J_V]
+        + p[L.J_H]
+        + p[L.J_DOUT]
+        + gd**2 * (p[L.J_S] + p[L.J_R] + j_rings + gam**2 * (p[L.J_M] + p[L.J_GIN]))
+    )
+    v = p[L.RW] * w_v
+    mg = p[L.M_V] * p[L.GRAV]
+    t_load = (
+        mg * p[L.SIN_INC]
+        + p[L.FR] * mg * math.tanh(v / p[L.VEPS])
+        + 0.5 * p[L.CD] * p[L.AF] * p[L.RHO] * v * abs(v)
+    ) * p[L.RW]
+    net = (motor_torque_nm - p[L.CM] * w_gin) * gam * gd - p[L.CT] * w_v - t_load
+    alpha_v = net / j_tot
+    t_hv = p[L.J_V] * alpha_v + t_load
+    t_half = t_hv + p[L.J_H] * alpha_v
+    t_sl = (t_half + p[L.J_DOUT] * alpha_v + p[L.CT] * w_v) / gd
+    t_gin = motor_torque_nm - p[L.CM] * w_gin - p[L.J_M] * alpha_v * gd * gam
+    y[L.TH_V] = 0.0
+    y[L.TH_H] = t_hv / p[L.K4]
+    y[L.TH_DOUT] = y[L.TH_H] + t_half / p[L.K3]
+    y[L.TH_S] = gd * y[L.TH_DOUT] + t_sl / p[L.K2]
+    # Prong against the ring flank and against the driving (near) flank of the dog
+    # groove it slid into; the ring stays deflected by theta_c + theta'_g, never past its
+    # travel stop (docs/model.md, "engaged geometry").
+    p[L.CR] + p[L.THC]
+    delta = min(p[L.THC] + p[L.THD], p[L.RTRAV])
+    u = p[L.CR] + delta
+    theta_g = y[L.TH_S] - u
+    y[L.TH_GIN] = gam * theta_g
+    y[L.TH_M] = y[L.TH_GIN] + t_gin / p[L.K1]
+    for j in range(3):
+        y[L.TH_R + j] = y[L.TH_GIN] / ratios[j]
+        y[L.W_R + j] = w_gin / ratios[j]
+    y[L.TH_R + gear] = theta_g + delta
+    y[L.X_S] = p[L.XMAX]
+    y[L.W_M] = w_gin
+    y[L.W_GIN] = w_gin
+    y[L.W_S] = w_s
+    y[L.W_DOUT] = w_v
+    y[L.W_H] = w_v
+    y[L.W_V] = w_v
+    d[L.D_GEAR] = gear
+    d[L.D_LOCK] = 1.0
+    d[L.D_MODE] = L.M_BOTTOM
+    d[L.D_SIDE] = 1.0
+    d[L.D_STAGE] = 6.0
+    d[L.D_FDIR] = 1.0
+    d[L.D_TM] = motor_torque_nm
+    d[L.D_TGOAL] = motor_torque_nm
+    return y, d

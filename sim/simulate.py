@@ -1,0 +1,193 @@
+"""simulate(scenario) -> Result, and the Plant the bench steps tick by tick.
+
+Both drive the same compiled loop, ``sim.kernel.run``: simulate() with the shift
+controller of ch. 9.4 inside the loop, the Plant with commands from outside it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim import layout as L
+from sim.kernel import run
+from sim.params import Params
+from sim.result import Result, decode_events, shift_metrics
+from sim.scenario import Scenario, engaged_state, packed_params
+
+_EVENT_CAPACITY = 20000
+_CHUNK_S = 0.05
+
+
+def _record_every(p: np.ndarray, sample_period_s: float) -> int:
+    return max(1, round(sample_period_s / p[L.DT]))
+
+
+def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None = None) -> Result:
+    """Run a shift scenario to the end of its last shift (plus a short tail)."""
+    p = packed_params(scenario)
+    gear0 = scenario.gears[0] - 1
+    y, d = engaged_state(
+        p, gear0, scenario.motor_rpm * math.pi / 30.0, scenario.params.control.demand_torque_nm
+    )
+    shift_to, shift_t = scenario.shift_arrays()
+    dt = p[L.DT]
+    every = _record_every(p, scenario.params.numerics.sample_period_s)
+    t_max = scenario.duration_s
+    n_rows = int(t_max / (dt * every)) + 2
+    rec = np.zeros((n_rows, L.NCH))
+    ev = np.zeros((_EVENT_CAPACITY, 3))
+    cnt = np.zeros(1, dtype=np.int64)
+    rec[0, :] = 0.0
+    t = 0.0
+    k = 0
+    chunk = max(every, round(_CHUNK_S / dt / every) * every)
+    n_total = round(t_max / dt)
+    done = 0
+    while done < n_total:
+        n = min(chunk, n_total - done)
+        t, k = run(y, d, p, t, n, every, rec, k, ev, cnt, shift_to, shift_t)
+        done += n
+        if progress is not None:
+            progress(t, t_max)
+        if int(d[L.D_SHIFT_K]) >= scenario.n_shifts and t >= d[L.D_T_V_END] + scenario.tail_s:
+            break
+    channels = {name: rec[:k, i].copy() for i, (name, _) in enumerate(L.CHANNELS)}
+    units = dict(L.CHANNELS)
+    events = decode_events(ev, int(cnt[0]))
+    res = Result(
+        channels=channels,
+        units=units,
+        events=events,
+        events_dropped=max(0, int(cnt[0]) - _EVENT_CAPACITY),
+    )
+    res.shifts = shift_metrics(
+        channels, events, scenario.gears, scenario.params.numerics.post_lock_window_s
+    )
+    return res
+
+
+@dataclass(frozen=True, slots=True)
+class PlantOutputs:
+    """What the plant's sensors and the bench can read after a step."""
+
+    t_s: float
+    motor_rad_s: float
+    sleeve_rad_s: float
+    dog_rad_s: float
+    halfshaft_torque_nm: float
+    output_torque_nm: float
+    sleeve_travel_m: float
+    stage: int
+    substate: int
+    locked: bool
+
+
+class Plant:
+    """The powertrain and synchronizer, stepped by the bench with external commands.
+
+    Same kernel as simulate(): the shift controller is bypassed, the motor torque and the
+    shift force come from the caller. Commands hold until changed.
+    """
+
+    def __init__(
+        self,
+        params: Params | None = None,
+        gear: int = 1,
+        motor_rpm: float = 1500.0,
+        motor_torque_nm: float = 0.0,
+        sample_period_s: float | None = None,
+    ) -> None:
+        self.params = params or Params()
+        self._p = L.pack(self.params)
+        if gear not in (1, 2, 3):
+            raise ValueError(f"gear = {gear!r}: gears are 1, 2, 3")
+        self._y, self._d = engaged_state(
+            self._p, gear - 1, motor_rpm * math.pi / 30.0, motor_torque_nm
+        )
+        self._d[L.D_EXT] = 1.0
+        self._d[L.D_TM_EXT] = motor_torque_nm
+        self._d[L.D_FEXT] = 1.0
+        self._t = 0.0
+        self._every = _record_every(
+            self._p, sample_period_s or self.params.numerics.sample_period_s
+        )
+        self._ev = np.zeros((_EVENT_CAPACITY, 3))
+        self._cnt = np.zeros(1, dtype=np.int64)
+        self._none = np.zeros(0)
+        self._rec = np.zeros((0, L.NCH))
+
+    @property
+    def t_s(self) -> float:
+        """Plant time."""
+        return self._t
+
+    def command(
+        self,
+        motor_torque_nm: float | None = None,
+        shift_force: int | None = None,
+        target_gear: int | None = None,
+    ) -> None:
+        """Set the motor torque, the shift force (+1 engage, 0 off, -1 release), the gear."""
+        if motor_torque_nm is not None:
+            lim = self._p[L.TLIM]
+            self._d[L.D_TM_EXT] = max(-lim, min(lim, float(motor_torque_nm)))
+        if shift_force is not None:
+            if shift_force not in (-1, 0, 1):
+                raise ValueError(f"shift_force = {shift_force!r}: must be -1, 0 or +1")
+            if shift_force < 0 and self._d[L.D_LOCK] > 0.0:
+                self._d[L.D_LOCK] = 0.0
+                self._d[L.D_MODE] = L.M_FREE
+            self._d[L.D_FEXT] = float(shift_force)
+        if target_gear is not None:
+            if target_gear not in (1, 2, 3):
+                raise ValueError(f"target_gear = {target_gear!r}: gears are 1, 2, 3")
+            if self._d[L.D_MODE] != L.M_NEUTRAL:
+                raise ValueError("target gear can only change with the sleeve in neutral")
+            self._d[L.D_GEAR] = target_gear - 1
+            self._d[L.D_KG] = 0.0
+            g = target_gear - 1
+            self._d[L.D_PHI0 + g] = self._y[L.TH_S] - self._y[L.TH_R + g] - self._p[L.RING_PHASE]
+
+    def step(self, dt_s: float, rec: np.ndarray | None = None) -> PlantOutputs:
+        """Advance by dt_s (a whole number of integrator steps), optionally recording rows."""
+        n = max(1, round(dt_s / self._p[L.DT]))
+        buf = rec if rec is not None else self._rec
+        self._t, _k = run(
+            self._y,
+            self._d,
+            self._p,
+            self._t,
+            n,
+            self._every,
+            buf,
+            0,
+            self._ev,
+            self._cnt,
+            self._none,
+            self._none,
+        )
+        return self.outputs()
+
+    def outputs(self) -> PlantOutputs:
+        """Read the plant's outputs now."""
+        y, d, p = self._y, self._d, self._p
+        g = int(d[L.D_GEAR])
+        gam = p[L.G1 + g] if g >= 0 else 1.0
+        from sim import powertrain as pt
+
+        return PlantOutputs(
+            t_s=self._t,
+            motor_rad_s=float(y[L.W_M]),
+            sleeve_rad_s=float(y[L.W_S]),
+            dog_rad_s=float(y[L.W_GIN] / gam),
+            halfshaft_torque_nm=float(pt.t_halfshaft(y, p)),
+            output_torque_nm=float(pt.t_output(y, p)),
+            sleeve_travel_m=float(y[L.X_S]),
+            stage=int(d[L.D_STAGE]),
+            substate=int(d[L.D_SUB]),
+            locked=bool(d[L.D_LOCK] > 0.0),
+        )
