@@ -259,7 +259,7 @@ class Params:
     numerics: Numerics = field(default_factory=Numerics)
 
     def replace(self, **sections: dict[str, Any]) -> Params:
-        """Return a copy with the given fields replaced, e.g. replace(control={"dspeed_rpm": 30})."""
+        """Return a copy with fields replaced: replace(control={"dspeed_rpm": 30})."""
         return _apply(self, sections, "<override>")
 
     def to_dict(self) -> dict[str, dict[str, Any]]:

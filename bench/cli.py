@@ -1,0 +1,224 @@
+"""The harpoon-bench command line."""
+
+from __future__ import annotations
+
+import json
+import math
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from sim import ParameterError, Params, Result, Scenario, load_params, simulate
+
+app = typer.Typer(
+    help="Hardware-in-the-loop test bench for the Harpoon-shift synchronizer rig.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+console = Console(stderr=True)
+
+
+class Profile(str, Enum):
+    """Torque profile of the reduction and restoration phases."""
+
+    step = "step"
+    bump = "bump"
+
+
+@app.callback()
+def main() -> None:
+    """Run bench sequences, calibrate the torque sensor, record, replay, compare, simulate."""
+
+
+def _fail(msg: str) -> None:
+    console.print(f"[bold red]error:[/] {msg}")
+    raise typer.Exit(2)
+
+
+@app.command("simulate")
+def simulate_cmd(
+    from_gear: Annotated[
+        int, typer.Option("--from-gear", help="Gear engaged at the start (1-3).")
+    ] = 1,
+    to_gear: Annotated[int, typer.Option("--to-gear", help="Target gear (1-3).")] = 2,
+    motor_rpm: Annotated[
+        float, typer.Option("--motor-rpm", help="Motor speed at the start of the shift (rpm).")
+    ] = 1800.0,
+    dspeed_rpm: Annotated[
+        float | None,
+        typer.Option("--dspeed-rpm", help="Speed-difference threshold that starts phase IV (rpm)."),
+    ] = None,
+    spring: Annotated[
+        float | None,
+        typer.Option("--spring-nm-per-rad", help="Torque-spring stiffness k_rg of every gear."),
+    ] = None,
+    chamfer_deg: Annotated[
+        float | None, typer.Option("--chamfer-deg", help="Dog-gear chamfer angle beta (deg).")
+    ] = None,
+    motor_inertia: Annotated[
+        float | None, typer.Option("--motor-inertia", help="Motor inertia J_m (kg m2).")
+    ] = None,
+    profile: Annotated[
+        Profile,
+        typer.Option("--profile", help="Torque profile: step (eq. 5.1) or bump (eq. 9.27)."),
+    ] = Profile.step,
+    demand_torque: Annotated[
+        float | None,
+        typer.Option("--demand-torque-nm", help="Demand torque T of eqs. 5.1 / 9.27 (Nm)."),
+    ] = None,
+    torque_phase: Annotated[
+        float | None,
+        typer.Option("--torque-phase-s", help="Torque reduction/restoration time t_q1 (s)."),
+    ] = None,
+    no_restore: Annotated[
+        bool,
+        typer.Option("--no-restore", help="Keep the motor torque at zero after engagement."),
+    ] = False,
+    params_file: Annotated[
+        Path | None, typer.Option("--params", help="TOML file overriding model parameters.")
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the metrics as one JSON object.")
+    ] = False,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Save the channels (.csv or .npz by extension).")
+    ] = None,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Draw speeds, torques, travel, stages (PNG).")
+    ] = None,
+) -> None:
+    """Simulate one gear shift of the EV powertrain with the bilateral Harpoon shift.
+
+    The run starts engaged in --from-gear at --motor-rpm under the demand torque, then goes
+    through the SHIFT phases I-V of thesis ch. 9.4. Metrics: max |jerk| (eq. 4.34) and
+    half-shaft torque peak from the start of phase IV to 0.2 s after lock-up, engaging time
+    (phase IV start to stage 6), shifting time (phase I start to phase V end).
+    """
+    if out is not None and out.suffix.lower() not in (".csv", ".npz"):
+        _fail(f"--out {out}: the extension must be .csv or .npz")
+    if plot is not None and plot.suffix.lower() != ".png":
+        _fail(f"--plot {plot}: the extension must be .png")
+    try:
+        params = load_params(params_file)
+        params = _apply_options(
+            params, dspeed_rpm, spring, chamfer_deg, motor_inertia, demand_torque, torque_phase
+        )
+        scenario = Scenario(
+            gears=(from_gear, to_gear),
+            motor_rpm=motor_rpm,
+            profile=profile.value,
+            restore=not no_restore,
+            params=params,
+        )
+    except ParameterError as exc:
+        _fail(str(exc))
+        return
+    result = _run_with_progress(scenario, quiet=as_json)
+    summary = result.summary()
+    if as_json:
+        summary.pop("shifts", None)
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        _print_summary(result)
+    if out is not None:
+        save_channels(result, out)
+        console.print(f"channels written to {out}")
+    if plot is not None:
+        from bench.plots import plot_result
+
+        plot_result(result, plot, title=f"{from_gear} -> {to_gear} at {motor_rpm:g} rpm")
+        console.print(f"plot written to {plot}")
+
+
+def _apply_options(
+    params: Params,
+    dspeed_rpm: float | None,
+    spring: float | None,
+    chamfer_deg: float | None,
+    motor_inertia: float | None,
+    demand_torque: float | None,
+    torque_phase: float | None,
+) -> Params:
+    over: dict[str, dict[str, Any]] = {"control": {}, "synchronizer": {}, "powertrain": {}}
+    if dspeed_rpm is not None:
+        over["control"]["dspeed_rpm"] = dspeed_rpm
+    if demand_torque is not None:
+        over["control"]["demand_torque_nm"] = demand_torque
+    if torque_phase is not None:
+        over["control"]["torque_phase_s"] = torque_phase
+    if spring is not None:
+        over["synchronizer"]["k_rg"] = [spring] * 3
+    if chamfer_deg is not None:
+        over["synchronizer"]["dog_chamfer_deg"] = chamfer_deg
+    if motor_inertia is not None:
+        over["powertrain"]["j_m"] = motor_inertia
+    return params.replace(**{k: v for k, v in over.items() if v})
+
+
+def _run_with_progress(scenario: Scenario, quiet: bool) -> Result:
+    if quiet:
+        return simulate(scenario)
+    with Progress(
+        TextColumn("simulating"),
+        BarColumn(),
+        TextColumn("{task.completed:.2f}/{task.total:.2f} s simulated"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("sim", total=scenario.duration_s)
+        return simulate(scenario, progress=lambda t, _tot: bar.update(task, completed=t))
+
+
+def _fmt(v: float | None, unit: str, scale: float = 1.0, digits: int = 2) -> str:
+    if v is None or not math.isfinite(v):
+        return "-"
+    return f"{v * scale:.{digits}f} {unit}"
+
+
+def _print_summary(result: Result) -> None:
+    out = Console()
+    for s in result.shifts:
+        table = Table(title=f"shift {s.from_gear} -> {s.to_gear}")
+        table.add_column("metric")
+        table.add_column("value", justify="right")
+        table.add_row("engaged", "yes" if s.engaged else "[red]no[/]")
+        table.add_row("max |jerk|", _fmt(s.max_jerk_mps3, "m/s3"))
+        table.add_row("half-shaft torque peak", _fmt(s.torque_peak_nm, "Nm"))
+        table.add_row("engaging time", _fmt(s.engaging_time_s, "ms", 1e3, 1))
+        table.add_row("shifting time", _fmt(s.shift_time_s, "s", 1.0, 3))
+        out.print(table)
+        phases = Table(title="SHIFT phases")
+        for col in ("phase", "duration", "torque peak", "max |jerk|"):
+            phases.add_column(col, justify="right")
+        for ph in s.phases:
+            phases.add_row(
+                ph.name,
+                _fmt(ph.duration_s, "ms", 1e3, 1),
+                _fmt(ph.torque_peak_nm, "Nm"),
+                _fmt(ph.max_jerk_mps3, "m/s3"),
+            )
+        out.print(phases)
+    seq = " ".join(e.value for e in result.events if e.kind == "stage")
+    out.print(f"stages: {seq}")
+
+
+def save_channels(result: Result, path: Path) -> None:
+    """Write every channel to CSV (header with units) or NPZ."""
+    names = list(result.channels)
+    if path.suffix.lower() == ".npz":
+        np.savez_compressed(path, **result.channels)
+        return
+    header = ",".join(f"{n} [{result.units[n]}]" for n in names)
+    data = np.column_stack([result.channels[n] for n in names])
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.9g")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

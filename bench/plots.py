@@ -1,0 +1,56 @@
+"""PNG plots of simulation results (matplotlib, headless)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sim import Result  # noqa: E402
+
+RPM = 30.0 / np.pi
+
+
+def plot_result(result: Result, path: Path, title: str = "") -> None:
+    """Draw speeds, torques, sleeve travel and stage/phase against time into a PNG."""
+    c = result.channels
+    t = c["t"]
+    fig, ax = plt.subplots(4, 1, sharex=True, figsize=(11, 11), constrained_layout=True)
+    ax[0].plot(t, c["w_motor"] * RPM, label="motor", lw=1.0)
+    ax[0].plot(t, c["w_sleeve"] * RPM, label="sleeve / output shaft", lw=1.5)
+    for g in (1, 2, 3):
+        ax[0].plot(t, c[f"w_dog{g}"] * RPM, label=f"dog gear {g}", lw=0.8)
+        ax[0].plot(t, c[f"w_ring{g}"] * RPM, lw=0.4, ls=":", label=f"guide ring {g}")
+    ax[0].set_ylabel("speed (rpm)")
+    ax[0].legend(ncol=4, fontsize=8)
+    ax[1].plot(t, c["t_halfshaft"], label="half shaft")
+    ax[1].plot(t, c["t_outshaft"], label="output shaft", lw=0.8)
+    ax[1].plot(t, c["t_motor"], label="motor")
+    ax[1].set_ylabel("torque (Nm)")
+    ax[1].legend(fontsize=8)
+    ax[2].plot(t, c["x_sleeve"] * 1e3)
+    ax[2].set_ylabel("sleeve travel (mm)")
+    ax2 = ax[2].twinx()
+    ax2.plot(t, c["jerk"], color="tab:red", lw=0.6)
+    ax2.set_ylabel("jerk (m/s3)", color="tab:red")
+    ax[3].step(
+        t,
+        c["stage"] + 0.25 * (c["substate"] - 2) * (c["substate"] > 0),
+        label="stage (a/b/c offset)",
+    )
+    ax[3].step(t, c["phase"], label="SHIFT phase")
+    ax[3].set_ylabel("stage / phase")
+    ax[3].set_xlabel("time (s)")
+    ax[3].legend(fontsize=8)
+    for s in result.shifts:
+        for a in ax:
+            if np.isfinite(s.lock_s):
+                a.axvspan(s.engage_start_s, s.lock_s, color="0.9", zorder=-1)
+    if title:
+        fig.suptitle(title)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

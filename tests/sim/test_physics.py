@@ -1,0 +1,86 @@
+"""Physics checks on the powertrain: energy, steady state, step-size convergence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim import Params, Plant, Scenario, simulate
+from sim import layout as L
+
+
+def _energy(plant: Plant) -> float:
+    y, p = plant._y, plant._p  # the test reads the plant's state directly
+    ke = 0.5 * (
+        p[L.J_M] * y[L.W_M] ** 2
+        + p[L.J_GIN] * y[L.W_GIN] ** 2
+        + p[L.J_S] * y[L.W_S] ** 2
+        + p[L.J_DOUT] * y[L.W_DOUT] ** 2
+        + p[L.J_H] * y[L.W_H] ** 2
+        + p[L.J_V] * y[L.W_V] ** 2
+        + p[L.J_R] * sum(y[L.W_R + j] ** 2 for j in range(3))
+    )
+    pe = 0.5 * (
+        p[L.K1] * (y[L.TH_M] - y[L.TH_GIN]) ** 2
+        + p[L.K2] * (y[L.TH_S] - p[L.GD] * y[L.TH_DOUT]) ** 2
+        + p[L.K3] * (y[L.TH_DOUT] - y[L.TH_H]) ** 2
+        + p[L.K4] * (y[L.TH_H] - y[L.TH_V]) ** 2
+    )
+    for j in range(3):
+        delta = y[L.TH_R + j] - y[L.TH_GIN] / p[L.G1 + j]
+        pe += 0.5 * p[L.KRG1 + j] * delta**2
+    return float(ke + pe)
+
+
+def test_free_driveline_with_dampers_only_loses_energy() -> None:
+    params = Params().replace(
+        road={"f_r": 0.0, "c_d": 0.0}, synchronizer={"precompression_rad": 0.0}
+    )
+    # Twisted by 80 Nm, then the torque is removed: the driveline rings down.
+    plant = Plant(params, gear=2, motor_rpm=1500.0, motor_torque_nm=80.0)
+    plant.command(motor_torque_nm=0.0)
+    energies = [_energy(plant)]
+    for _ in range(400):
+        plant.step(1e-3)
+        energies.append(_energy(plant))
+    e = np.array(energies)
+    assert np.all(np.diff(e) <= 1e-9 * e[0]), np.max(np.diff(e))
+    assert e[-1] < e[0]
+
+
+def test_steady_state_halfshaft_torque_is_motor_torque_times_ratios_less_losses() -> None:
+    tm, rpm, gear = 60.0, 2000.0, 2
+    base = Params().replace(synchronizer={"precompression_rad": 0.0})
+    pt, rd = base.powertrain, base.road
+    gam = pt.gear_ratios[gear - 1]
+    w_m = rpm * math.pi / 30
+    w_v = w_m / gam / pt.final_ratio
+    v = w_v * pt.r_w
+    losses = pt.c_m * w_m * gam * pt.final_ratio + pt.c_t * w_v
+    expected = tm * gam * pt.final_ratio - losses
+    # Choose the road grade that holds the vehicle at constant speed.
+    drag = 0.5 * rd.c_d * rd.a_f * rd.rho_air * v * v
+    mg = pt.m_v * rd.g
+    sin_phi = (expected / pt.r_w - rd.f_r * mg - drag) / mg
+    params = base.replace(road={"incline_deg": math.degrees(math.asin(sin_phi))})
+    plant = Plant(params, gear=gear, motor_rpm=rpm, motor_torque_nm=tm)
+    for _ in range(1000):
+        out = plant.step(1e-3)
+    assert out.halfshaft_torque_nm == pytest.approx(expected, rel=2e-3)
+    assert out.motor_rad_s == pytest.approx(w_m, rel=1e-3)
+
+
+@pytest.mark.parametrize(("gears", "k_rg"), [((2, 1), 2500.0), ((1, 2), 1500.0)])
+def test_halving_the_step_changes_peak_below_1pct_and_time_below_1ms(
+    gears: tuple[int, int], k_rg: float
+) -> None:
+    res = []
+    for dt in (2e-5, 1e-5):
+        params = Params().replace(synchronizer={"k_rg": [k_rg] * 3}, numerics={"dt_s": dt})
+        r = simulate(Scenario(gears=gears, motor_rpm=1500.0, restore=False, params=params))
+        assert r.shifts[0].engaged
+        res.append(r.shifts[0])
+    assert abs(res[0].torque_peak_nm - res[1].torque_peak_nm) < 0.01 * res[1].torque_peak_nm
+    assert abs(res[0].engaging_time_s - res[1].engaging_time_s) < 1e-3

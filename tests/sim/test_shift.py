@@ -1,0 +1,94 @@
+"""Gear shifts through the five SHIFT phases with the bilateral synchronizer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim import Params, Plant, Scenario, simulate
+
+
+@pytest.fixture(scope="module")
+def upshift_fig_9_5():  # type: ignore[no-untyped-def]
+    return simulate(Scenario(gears=(1, 2), motor_rpm=1800.0))
+
+
+def test_upshift_runs_phases_i_to_v_in_order(upshift_fig_9_5) -> None:  # type: ignore[no-untyped-def]
+    phases = [e.value for e in upshift_fig_9_5.events if e.kind == "phase"]
+    assert phases == ["I", "II", "III", "IV", "V", "0"]
+
+
+def test_upshift_stages_6_to_0_then_0_to_6_in_order(upshift_fig_9_5) -> None:  # type: ignore[no-untyped-def]
+    assert upshift_fig_9_5.stage_sequence() == [0, 1, 2, 3, 4, 5, 6]
+    stage = upshift_fig_9_5["stage"]
+    assert stage[0] == 6  # engaged in 1st at the start
+    first_zero = int(np.argmax(stage == 0))
+    assert np.all(np.diff(stage[first_zero:]) >= 0)  # never back a stage once engaging
+
+
+def test_upshift_shift_time_near_fig_9_5(upshift_fig_9_5) -> None:  # type: ignore[no-untyped-def]
+    s = upshift_fig_9_5.shifts[0]
+    assert s.engaged
+    assert s.shift_time_s == pytest.approx(0.85, abs=0.1)
+    assert 0.0 < s.engaging_time_s < s.shift_time_s
+
+
+def test_speed_difference_is_at_threshold_when_phase_iv_starts(upshift_fig_9_5) -> None:  # type: ignore[no-untyped-def]
+    r = upshift_fig_9_5
+    i = int(np.searchsorted(r.t, r.shifts[0].engage_start_s))
+    dw_rpm = (r["w_dog2"][i] - r["w_sleeve"][i]) * 30 / np.pi
+    assert dw_rpm == pytest.approx(10.0, abs=0.5)  # dog gear faster on an upshift
+    # At lock-up sleeve and dog gear turn together.
+    j = int(np.searchsorted(r.t, r.shifts[0].lock_s)) + 1
+    assert r["w_dog2"][j] == pytest.approx(r["w_sleeve"][j], abs=1e-9)
+
+
+@pytest.mark.parametrize("gears", [(1, 2), (2, 1), (2, 3), (3, 2), (1, 3), (3, 1)])
+def test_engages_whether_the_sleeve_is_faster_or_slower(gears: tuple[int, int]) -> None:
+    r = simulate(Scenario(gears=gears, motor_rpm=1500.0))
+    s = r.shifts[0]
+    assert s.engaged, r.stage_sequence()
+    up = gears[1] > gears[0]
+    i = int(np.searchsorted(r.t, s.engage_start_s))
+    dw = r[f"w_dog{gears[1]}"][i] - r["w_sleeve"][i]
+    assert (dw > 0) == up  # upshift: dog gear faster; downshift: sleeve faster
+
+
+def test_multi_shift_1_2_3_2_1() -> None:
+    r = simulate(Scenario(gears=(1, 2, 3, 2, 1), motor_rpm=1500.0, spacing_s=1.2))
+    assert [(s.from_gear, s.to_gear) for s in r.shifts] == [(1, 2), (2, 3), (3, 2), (2, 1)]
+    assert all(s.engaged for s in r.shifts)
+    starts = [s.start_s for s in r.shifts]
+    assert starts == sorted(starts)
+
+
+def test_bump_profile_starts_at_t_and_ends_at_zero() -> None:
+    r = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, profile="bump"))
+    s = r.shifts[0]
+    tm, t = r["t_motor"], r.t
+    i0 = int(np.searchsorted(t, s.start_s)) + 1
+    assert tm[i0] == pytest.approx(80.0, rel=0.01)
+    ph2 = s.phases[1]
+    assert ph2.name == "II"
+    assert abs(tm[int(np.searchsorted(t, ph2.start_s))]) < 1e-6
+    assert s.engaged
+
+
+def test_no_restore_keeps_motor_torque_zero_after_engagement() -> None:
+    r = simulate(Scenario(gears=(2, 1), motor_rpm=1500.0, restore=False))
+    after = r.t > r.shifts[0].lock_s
+    assert np.all(r["t_motor"][after] == 0.0)
+
+
+def test_plant_is_the_same_kernel_as_simulate() -> None:
+    params = Params()
+    lead = 0.2
+    r = simulate(Scenario(gears=(1, 2), motor_rpm=1500.0, lead_s=lead, params=params))
+    plant = Plant(params, gear=1, motor_rpm=1500.0, motor_torque_nm=80.0)
+    rows = np.zeros((1000, len(r.channels)))
+    plant.step(0.1, rec=rows)
+    k = 999
+    for i, name in enumerate(r.channels):
+        if name in ("stage", "substate", "phase"):
+            continue
+        assert rows[k, i] == pytest.approx(r[name][k], rel=1e-12, abs=1e-12), name
