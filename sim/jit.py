@@ -6,5 +6,5 @@ from numba import njit
 
 # error_model="numpy": a division by zero gives inf/nan instead of a Python exception
 # check on every division, which would cost more than the arithmetic in the hot loop.
-kernel = njit(cache=True, error_model="numpy")
-inline = njit(cache=True, error_model="numpy", inline="always")
+kernel = njit(cache=True, error_model="numpy", fastmath=True)
+inline = njit(cache=True, error_model="numpy", fastmath=True, inline="always")

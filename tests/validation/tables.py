@@ -1,0 +1,59 @@
+"""Thesis Tables 9.3 and 9.5 and the model runs that reproduce their conditions.
+
+Used by the validation tests and by ``python -m tests.validation.report``, which writes
+docs/validation.md, so the document and the tests show the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sim import Params, Scenario, ShiftMetrics, simulate
+
+
+@dataclass(frozen=True)
+class Row:
+    """One thesis row: conditions and the thesis's numbers."""
+
+    table: str
+    gears: tuple[int, int]
+    motor_rpm: float
+    dspeed_rpm: float
+    k_rg: float
+    jerk: float
+    peak: float
+    time_s: float
+
+
+# Table 9.3: 1500 rpm, 10 rpm, motor torque zero after engagement. 1st-gear rows are the
+# 2->1 downshift (Fig. 9.7a); 2nd and 3rd taken as the 1->2 and 2->3 upshifts.
+_T93 = {
+    (2, 1): [(1500, 1.93, 22.20, 0.1972), (2000, 1.84, 22.34, 0.1985), (2500, 1.73, 23.08, 0.1997),
+             (3000, 1.67, 23.43, 0.2007), (3500, 1.66, 23.30, 0.2015)],
+    (1, 2): [(1500, 1.68, 12.69, 0.1985), (2000, 1.63, 13.26, 0.2023), (2500, 1.32, 11.13, 0.2129),
+             (3000, 2.08, 11.81, 0.3817), (3500, 2.19, 12.40, 0.4391)],
+    (2, 3): [(1500, 1.26, 7.47, 0.1764), (2000, 1.30, 7.22, 0.1765), (2500, 1.27, 7.57, 0.1936),
+             (3000, 1.34, 8.49, 0.2131), (3500, 1.70, 9.29, 0.2519)],
+}  # fmt: skip
+ROWS: list[Row] = [
+    Row("9.3", g, 1500.0, 10.0, k, j, pk, te) for g, rows in _T93.items() for k, j, pk, te in rows
+] + [
+    Row("9.5", (2, 1), 2000.0, 30.0, 100.0, 9.77, 91.66, 0.1883),
+    Row("9.5", (2, 1), 2000.0, 30.0, 2500.0, 2.13, 24.27, 0.2561),
+]
+
+PEAK_TOL = 0.25
+TIME_TOL = 0.25
+
+
+def run_row(row: Row, params: Params | None = None) -> ShiftMetrics:
+    """Simulate one row's conditions with the spring stiffness on every gear."""
+    base = params or Params()
+    p = base.replace(synchronizer={"k_rg": [row.k_rg] * 3}, control={"dspeed_rpm": row.dspeed_rpm})
+    res = simulate(Scenario(gears=row.gears, motor_rpm=row.motor_rpm, restore=False, params=p))
+    return res.shifts[0]
+
+
+def within(model: float, thesis: float, tol: float) -> bool:
+    """Relative agreement within tol."""
+    return abs(model - thesis) <= tol * abs(thesis)
