@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -24,7 +24,7 @@ app = typer.Typer(
 console = Console(stderr=True)
 
 
-class Profile(str, Enum):
+class Profile(StrEnum):
     """Torque profile of the reduction and restoration phases."""
 
     step = "step"
@@ -213,7 +213,7 @@ def save_channels(result: Result, path: Path) -> None:
     """Write every channel to CSV (header with units) or NPZ."""
     names = list(result.channels)
     if path.suffix.lower() == ".npz":
-        np.savez_compressed(path, **result.channels)
+        np.savez_compressed(path, **result.channels)  # type: ignore[arg-type]
         return
     header = ",".join(f"{n} [{result.units[n]}]" for n in names)
     data = np.column_stack([result.channels[n] for n in names])

@@ -100,25 +100,29 @@ def main() -> None:
     sim_s = float(res.t[-1])
     best = min(times)
     ms_per_sim_s = 1e3 * best / sim_s
-    print(f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}")
+    print(
+        f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}"
+    )
     print(f"compiled kernel: 1->2 upshift, {sim_s:.3f} s simulated at dt = 20 us")
-    print(f"  best of {len(times)}: {best * 1e3:.2f} ms  ->  {ms_per_sim_s:.2f} ms per simulated second")
+    print(
+        f"  best of {len(times)}: {best * 1e3:.2f} ms  ->  {ms_per_sim_s:.2f} ms per simulated second"
+    )
     print(f"  real-time factor: {sim_s / best:.0f}x faster than real time")
 
     first = float(_child(FIRST_CALL))
     print(f"first call in a fresh process (numba cache warm): {first:.2f} s")
 
     baseline_sim_s = 0.2 if quick else sim_s
-    base = json.loads(
-        _child(BASELINE, str(baseline_sim_s), env={"NUMBA_DISABLE_JIT": "1"})
-    )
+    base = json.loads(_child(BASELINE, str(baseline_sim_s), env={"NUMBA_DISABLE_JIT": "1"}))
     base_ms_per_sim_s = 1e3 * base["wall_s"] / base["sim_s"]
     ratio = base_ms_per_sim_s / ms_per_sim_s
     print(
         f"solve_ivp RK45 (max_step 2e-5), plain-Python RHS: {base['wall_s']:.1f} s for "
         f"{base['sim_s']:.3f} s simulated ({base['nfev']} RHS calls)"
     )
-    print(f"  {base_ms_per_sim_s:.0f} ms per simulated second; compiled kernel is {ratio:.0f}x faster")
+    print(
+        f"  {base_ms_per_sim_s:.0f} ms per simulated second; compiled kernel is {ratio:.0f}x faster"
+    )
     print(
         json.dumps(
             {

@@ -79,7 +79,7 @@ def torque_up(goal_nm: float, x: float, profile: int) -> float:
 
 
 @kernel
-def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:  # type: ignore[no-untyped-def]
+def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
     """Set motor torque and shift force for this step: SHIFT phases I-V of ch. 9.4."""
     phase = int(d[D_PHASE])
     k = int(d[D_SHIFT_K])

@@ -60,7 +60,7 @@ from sim.synchronizer import ring_spring, sync_torques, update_axial
 
 
 @kernel
-def rhs(y, d, p, tm: float, a) -> None:  # type: ignore[no-untyped-def]
+def rhs(y, d, p, tm: float, a) -> None:
     """Accelerations of all degrees of freedom into a[NPOS:]; a[:NPOS] gets the rates."""
     t_gin = pt.t_input(y, p)
     t_sl = pt.t_output(y, p)
@@ -105,7 +105,7 @@ def rhs(y, d, p, tm: float, a) -> None:  # type: ignore[no-untyped-def]
 
 
 @inline
-def _record(y, d, p, t: float, row) -> None:  # type: ignore[no-untyped-def]
+def _record(y, d, p, t: float, row) -> None:
     row[0] = t
     row[1] = y[W_M]
     row[2] = y[W_GIN]
@@ -132,7 +132,7 @@ def _record(y, d, p, t: float, row) -> None:  # type: ignore[no-untyped-def]
 @kernel
 def run(
     y, d, p, t: float, n_steps: int, rec_every: int, rec, k_rec: int, ev, cnt, shift_to, shift_t
-):  # type: ignore[no-untyped-def]
+):
     """Integrate n_steps fixed steps from time t; return (t, rows recorded so far)."""
     a = np.zeros(NX)
     dt = p[DT]

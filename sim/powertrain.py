@@ -42,31 +42,31 @@ from sim.layout import (
 
 
 @inline
-def t_input(y, p) -> float:  # type: ignore[no-untyped-def]
+def t_input(y, p) -> float:
     """T_gin, motor output shaft torque (eq. 9.7)."""
     return p[K1] * (y[TH_M] - y[TH_GIN]) + p[C1] * (y[W_M] - y[W_GIN])
 
 
 @inline
-def t_output(y, p) -> float:  # type: ignore[no-untyped-def]
+def t_output(y, p) -> float:
     """T_slout, transmission output shaft torque at the sleeve (eq. 9.5, gamma_d per erratum)."""
     return p[K2] * (y[TH_S] - p[GD] * y[TH_DOUT]) + p[C2] * (y[W_S] - p[GD] * y[W_DOUT])
 
 
 @inline
-def t_halfshaft(y, p) -> float:  # type: ignore[no-untyped-def]
+def t_halfshaft(y, p) -> float:
     """T_dout, half-shaft torque (k_3, c_3 terms of eqs. 4.2-4.3)."""
     return p[K3] * (y[TH_DOUT] - y[TH_H]) + p[C3] * (y[W_DOUT] - y[W_H])
 
 
 @inline
-def t_tire(y, p) -> float:  # type: ignore[no-untyped-def]
+def t_tire(y, p) -> float:
     """T_hv, tyre sidewall torque (k_4, c_4 terms of eqs. 4.3-4.4)."""
     return p[K4] * (y[TH_H] - y[TH_V]) + p[C4] * (y[W_H] - y[W_V])
 
 
 @inline
-def road_load(w_v: float, p) -> float:  # type: ignore[no-untyped-def]
+def road_load(w_v: float, p) -> float:
     """T_load of eq. 4.5; rolling resistance takes the sign of the speed, smoothed by tanh."""
     v = p[RW] * w_v
     mg = p[M_V] * p[GRAV]
@@ -79,7 +79,7 @@ def road_load(w_v: float, p) -> float:  # type: ignore[no-untyped-def]
 
 
 @inline
-def jerk(y, p) -> float:  # type: ignore[no-untyped-def]
+def jerk(y, p) -> float:
     """Jerk r_w d2(w_v)/dt2 of eq. 4.34, by differentiating eq. 4.4 analytically."""
     t_hv = t_tire(y, p)
     t_load = road_load(y[W_V], p)

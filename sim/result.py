@@ -151,7 +151,7 @@ def decode_events(ev: np.ndarray, n: int) -> list[Event]:
     return out
 
 
-def _window_stats(t: np.ndarray, torque: np.ndarray, jerk: np.ndarray, a: float, b: float):  # type: ignore[no-untyped-def]
+def _window_stats(t: np.ndarray, torque: np.ndarray, jerk: np.ndarray, a: float, b: float):
     m = (t >= a) & (t <= b)
     if not m.any():
         return float("nan"), float("nan")

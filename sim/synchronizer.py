@@ -97,7 +97,7 @@ def _sign(v: float) -> float:
 
 
 @inline
-def ring_spring(y, p, g: int) -> float:  # type: ignore[no-untyped-def]
+def ring_spring(y, p, g: int) -> float:
     """Torque of the torque springs and travel stop on ring g, T_rg + D T_pre (eqs. 9.6, 9.9)."""
     gam = p[G1 + g]
     k = p[KRG1 + g]
@@ -115,7 +115,7 @@ def ring_spring(y, p, g: int) -> float:  # type: ignore[no-untyped-def]
 
 
 @inline
-def angles(y, d, p, g: int):  # type: ignore[no-untyped-def]
+def angles(y, d, p, g: int):
     """Return (phi, dphi, u, du) of the sleeve prong against ring g and its dog gear."""
     gam = p[G1 + g]
     phi = y[TH_S] - y[TH_R + g] - d[D_PHI0 + g] - d[D_KG] * p[PITCH]
@@ -126,7 +126,7 @@ def angles(y, d, p, g: int):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def sync_torques(y, d, p):  # type: ignore[no-untyped-def]
+def sync_torques(y, d, p):
     """Contact torques (on sleeve, on target ring, on target dog gear) of eqs. 9.10-9.22."""
     g = int(d[D_GEAR])
     if g < 0 or d[D_LOCK] > 0.0 or y[X_S] <= p[X1]:
@@ -186,7 +186,7 @@ def sync_torques(y, d, p):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def lock(y, d, p, g: int) -> None:  # type: ignore[no-untyped-def]
+def lock(y, d, p, g: int) -> None:
     """Enter stage 6: sleeve, ring and dog gear share one speed (eqs. 9.25-9.26).
 
     Momentum about the input shaft is kept, so the small residual speed difference at the
@@ -205,7 +205,7 @@ def lock(y, d, p, g: int) -> None:  # type: ignore[no-untyped-def]
 
 
 @kernel
-def label(y, d, p):  # type: ignore[no-untyped-def]
+def label(y, d, p):
     """Stage 0-6 and sub-state (0 none, 1 a, 2 b, 3 c) of Table 9.1 for the present state."""
     g = int(d[D_GEAR])
     x = y[X_S]
@@ -244,7 +244,7 @@ def label(y, d, p):  # type: ignore[no-untyped-def]
 
 
 @kernel
-def update_axial(y, d, p, t: float, ev, cnt) -> None:  # type: ignore[no-untyped-def]
+def update_axial(y, d, p, t: float, ev, cnt) -> None:
     """Advance the sleeve's discrete axial mode at a step boundary (Table 9.1 transitions)."""
     g = int(d[D_GEAR])
     if g < 0:
@@ -375,7 +375,7 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:  # type: ignore[no-untyped
 
 
 @inline
-def _log(ev, cnt, t: float, code: int, value: float) -> None:  # type: ignore[no-untyped-def]
+def _log(ev, cnt, t: float, code: int, value: float) -> None:
     n = cnt[0]
     if n < ev.shape[0]:
         ev[n, 0] = t
@@ -385,7 +385,7 @@ def _log(ev, cnt, t: float, code: int, value: float) -> None:  # type: ignore[no
 
 
 @inline
-def _relabel(y, d, p, t: float, ev, cnt) -> None:  # type: ignore[no-untyped-def]
+def _relabel(y, d, p, t: float, ev, cnt) -> None:
     stage, sub = label(y, d, p)
     if stage != d[D_STAGE] or sub != d[D_SUB]:
         d[D_STAGE] = stage
