@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from sim.contact import step
-from sim.jit import inline, kernel
+from sim.jit import inline
 from sim.layout import (
     D_FDIR,
     D_GEAR,
@@ -78,7 +78,7 @@ def torque_up(goal_nm: float, x: float, profile: int) -> float:
     return goal_nm * step(x, 0.0, 1.0, 0.0, 1.0)
 
 
-@kernel
+@inline
 def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
     """Set motor torque and shift force for this step: SHIFT phases I-V of ch. 9.4."""
     phase = int(d[D_PHASE])

@@ -31,15 +31,17 @@ from sim.layout import (
     FA,
     G1,
     GD,
-    J_DOUT,
-    J_GIN,
-    J_H,
-    J_M,
-    J_R,
-    J_S,
-    J_V,
+    IG1,
+    IJ_DOUT,
+    IJ_GIN,
+    IJ_H,
+    IJ_LOCK1,
+    IJ_M,
+    IJ_R,
+    IJ_S,
+    IJ_V,
+    IM_S,
     M_FREE,
-    M_S,
     NCH,
     NPOS,
     NX,
@@ -59,7 +61,7 @@ from sim.layout import (
 from sim.synchronizer import ring_spring, sync_torques, update_axial
 
 
-@kernel
+@inline
 def rhs(y, d, p, tm: float, a) -> None:
     """Accelerations of all degrees of freedom into a[NPOS:]; a[:NPOS] gets the rates."""
     t_gin = pt.t_input(y, p)
@@ -71,33 +73,33 @@ def rhs(y, d, p, tm: float, a) -> None:
     s0 = ring_spring(y, p, 0)
     s1 = ring_spring(y, p, 1)
     s2 = ring_spring(y, p, 2)
-    a[W_M] = (tm - t_gin - p[CM] * y[W_M]) / p[J_M]  # eq. 4.1
-    a[W_DOUT] = (p[GD] * t_sl - t_half - p[CT] * y[W_DOUT]) / p[J_DOUT]  # eq. 4.2
-    a[W_H] = (t_half - t_hv) / p[J_H]  # eq. 4.3
-    a[W_V] = (t_hv - t_load) / p[J_V]  # eq. 4.4
-    reflected = s0 / p[G1] + s1 / p[G1 + 1] + s2 / p[G1 + 2]  # ring springs on the dog gears
-    a[W_R] = -s0 / p[J_R]  # eqs. 9.2 / 4.33 for every ring not in contact
-    a[W_R + 1] = -s1 / p[J_R]
-    a[W_R + 2] = -s2 / p[J_R]
+    a[W_M] = (tm - t_gin - p[CM] * y[W_M]) * p[IJ_M]  # eq. 4.1
+    a[W_DOUT] = (p[GD] * t_sl - t_half - p[CT] * y[W_DOUT]) * p[IJ_DOUT]  # eq. 4.2
+    a[W_H] = (t_half - t_hv) * p[IJ_H]  # eq. 4.3
+    a[W_V] = (t_hv - t_load) * p[IJ_V]  # eq. 4.4
+    reflected = s0 * p[IG1] + s1 * p[IG1 + 1] + s2 * p[IG1 + 2]  # ring springs on the dog gears
+    a[W_R] = -s0 * p[IJ_R]  # eqs. 9.2 / 4.33 for every ring not in contact
+    a[W_R + 1] = -s1 * p[IJ_R]
+    a[W_R + 2] = -s2 * p[IJ_R]
     if g >= 0 and d[D_LOCK] > 0.0:
-        gam = p[G1 + g]
+        ig = p[IG1 + g]
         s_g = s0 if g == 0 else (s1 if g == 1 else s2)
         # Stage 6, eq. 9.25: the target ring's spring is internal to the locked body.
-        num = t_gin - t_sl / gam + reflected - s_g / gam
-        acc = num / (p[J_GIN] + (p[J_S] + p[J_R]) / (gam * gam))
+        num = t_gin - (t_sl + s_g) * ig + reflected
+        acc = num * p[IJ_LOCK1 + g]
         a[W_GIN] = acc
-        a[W_S] = acc / gam
-        a[W_R + g] = acc / gam
+        a[W_S] = acc * ig
+        a[W_R + g] = acc * ig
     else:
         ts, tr, tg = sync_torques(y, d, p)
-        gam = p[G1 + g] if g >= 0 else 1.0
-        a[W_GIN] = (t_gin + reflected + tg / gam) / p[J_GIN]  # eqs. 9.3, 9.12, 9.15, 9.19, 9.22
-        a[W_S] = (-t_sl + ts) / p[J_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20
+        ig = p[IG1 + g] if g >= 0 else 1.0
+        a[W_GIN] = (t_gin + reflected + tg * ig) * p[IJ_GIN]  # eqs. 9.3, 9.12, 9.15, 9.19, 9.22
+        a[W_S] = (-t_sl + ts) * p[IJ_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20
         if g >= 0:
-            a[W_R + g] += tr / p[J_R]  # eqs. 9.11, 9.14, 9.18, 9.21
+            a[W_R + g] += tr * p[IJ_R]  # eqs. 9.11, 9.14, 9.18, 9.21
     fdir = d[D_FDIR]
     if int(d[D_MODE]) == M_FREE and fdir != 0.0:
-        a[V_S] = (fdir * p[FA] - p[CA] * y[V_S]) / p[M_S]  # eqs. 9.4, 9.16, 9.23
+        a[V_S] = (fdir * p[FA] - p[CA] * y[V_S]) * p[IM_S]  # eqs. 9.4, 9.16, 9.23
     else:
         a[V_S] = 0.0
     for j in range(NPOS):
@@ -138,6 +140,8 @@ def run(
     dt = p[DT]
     ext = d[D_EXT] > 0.0
     n_rows = rec.shape[0]
+    t0 = t
+    since_rec = 0
     for i in range(n_steps):
         if ext:
             d[D_TM] = d[D_TM_EXT]
@@ -149,11 +153,14 @@ def run(
             y[j] += dt * a[j]
         for j in range(NPOS):
             y[j] += dt * y[NPOS + j]
-        t += dt
+        t = t0 + (i + 1) * dt  # no drift from summing dt
         update_axial(y, d, p, t, ev, cnt)
-        if (i + 1) % rec_every == 0 and k_rec < n_rows:
-            _record(y, d, p, t, rec[k_rec])
-            k_rec += 1
+        since_rec += 1
+        if since_rec == rec_every:
+            since_rec = 0
+            if k_rec < n_rows:
+                _record(y, d, p, t, rec[k_rec])
+                k_rec += 1
     return t, k_rec
 
 

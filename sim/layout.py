@@ -24,7 +24,8 @@ _P_NAMES = (
     "FR CD AF RHO GRAV SIN_INC VEPS PITCH FA CA X1 X2 XMAX KRG1 KRG2 KRG3 CRG KSR KSG CSR CSG "
     "NEXP Q1 MUS MUS2 MUSG RM ROUT TAN_BR TAN_BD DL THR THD CR CLR THC RTRAV TH_RG0 TQ1 "
     "T_DEM TQ_PH SP_PH DW_THR TLIM KP KI NUDGE_T NUDGE_AFTER LOCK_TOL PROFILE RESTORE DT "
-    "POST_WIN RING_PHASE"
+    "POST_WIN RING_PHASE IJ_M IJ_DOUT IJ_H IJ_V IJ_S IJ_GIN IJ_R IM_S IG1 IG2 IG3 COT_R COT_D "
+    "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1"
 ).split()
 P_INDEX = {name: i for i, name in enumerate(_P_NAMES)}
 NP = len(_P_NAMES)
@@ -34,6 +35,8 @@ NP = len(_P_NAMES)
     KRG1, KRG2, KRG3, CRG, KSR, KSG, CSR, CSG, NEXP, Q1, MUS, MUS2, MUSG, RM, ROUT, TAN_BR,
     TAN_BD, DL, THR, THD, CR, CLR, THC, RTRAV, TH_RG0, TQ1, T_DEM, TQ_PH, SP_PH, DW_THR, TLIM,
     KP, KI, NUDGE_T, NUDGE_AFTER, LOCK_TOL, PROFILE, RESTORE, DT, POST_WIN, RING_PHASE,
+    IJ_M, IJ_DOUT, IJ_H, IJ_V, IJ_S, IJ_GIN, IJ_R, IM_S, IG1, IG2, IG3, COT_R, COT_D,
+    IJ_LOCK1, IJ_LOCK2, IJ_LOCK3, TPRE1, TPRE2, TPRE3, ITQ1,
 ) = range(NP)  # fmt: skip
 
 # Discrete state vector (floats, so one array carries it all).
@@ -118,4 +121,25 @@ def pack(params: Params) -> np.ndarray:
     p[NUDGE_T], p[NUDGE_AFTER] = ct.nudge_torque_nm, ct.nudge_after_s
     p[LOCK_TOL] = ct.lock_speed_tol_rad_s
     p[DT], p[POST_WIN] = nu.dt_s, nu.post_lock_window_s
-    return p
+    # Reciprocals, so the hot loop multiplies instead of dividing.
+    for inv, j in (
+        (IJ_M, J_M),
+        (IJ_DOUT, J_DOUT),
+        (IJ_H, J_H),
+        (IJ_V, J_V),
+        (IJ_S, J_S),
+        (IJ_GIN, J_GIN),
+        (IJ_R, J_R),
+        (IM_S, M_S),
+        (IG1, G1),
+        (IG2, G2),
+        (IG3, G3),
+    ):
+        p[inv] = 1.0 / p[j]
+    p[COT_R] = p[ROUT] / p[TAN_BR]
+    p[COT_D] = p[ROUT] / p[TAN_BD]
+    for k in range(3):
+        p[IJ_LOCK1 + k] = 1.0 / (p[J_GIN] + (p[J_S] + p[J_R]) * p[IG1 + k] ** 2)
+        p[TPRE1 + k] = p[KRG1 + k] * p[TH_RG0]
+    p[ITQ1] = 1.0 / p[TQ1]
+    return p  # fmt: skip

@@ -86,10 +86,14 @@ def jerk(y, p) -> float:
     a_h = (t_halfshaft(y, p) - t_hv) / p[J_H]
     a_v = (t_hv - t_load) / p[J_V]
     v = p[RW] * y[W_V]
-    ch = math.cosh(v / p[VEPS])
+    th = math.tanh(v / p[VEPS])
     mg = p[M_V] * p[GRAV]
+    # d/dt of T_load (eq. 4.5): sech^2 written as 1 - tanh^2, which cannot overflow.
     dload = (
-        p[RW] * (p[FR] * mg / (ch * ch) / p[VEPS] + p[CD] * p[AF] * p[RHO] * abs(v)) * p[RW] * a_v
+        p[RW]
+        * p[RW]
+        * a_v
+        * (p[FR] * mg * (1.0 - th * th) / p[VEPS] + p[CD] * p[AF] * p[RHO] * abs(v))
     )
     dt_hv = p[K4] * (y[W_H] - y[W_V]) + p[C4] * (a_h - a_v)
     return p[RW] * (dt_hv - dload) / p[J_V]

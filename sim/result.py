@@ -203,13 +203,12 @@ def shift_metrics(
             else float("nan")
         )
         engaged = bool(np.isfinite(t_lock))
+        # At and after the engaging point (Tables 6.2-6.4, Fig. 9.7 point D): from lock-up
+        # over the post-lock window.
         if engaged:
-            win_end = min(t_lock + post_s, t_end_run)
+            tp, jm = _window_stats(t, torque, jerk, t_lock, min(t_lock + post_s, t_end_run))
         else:
-            win_end = t_end_run
-        tp, jm = (
-            _window_stats(t, torque, jerk, t_iv, win_end) if "IV" in starts else (float("nan"),) * 2
-        )
+            tp, jm = float("nan"), float("nan")
         out.append(
             ShiftMetrics(
                 from_gear=gears[k],

@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import math
 
-from sim.contact import chamfer_force, impact, step
-from sim.jit import inline, kernel
+from sim.contact import chamfer_force, impact
+from sim.jit import inline
 from sim.layout import (
     CA,
     CLR,
+    COT_D,
+    COT_R,
     CR,
     CRG,
     CSG,
@@ -40,6 +42,8 @@ from sim.layout import (
     EV_STAGE,
     FA,
     G1,
+    IG1,
+    ITQ1,
     J_GIN,
     J_R,
     J_S,
@@ -61,17 +65,16 @@ from sim.layout import (
     PITCH,
     Q1,
     RM,
-    ROUT,
     RTRAV,
     TAN_BD,
     TAN_BR,
     TH_GIN,
     TH_R,
-    TH_RG0,
     TH_S,
     THC,
     THD,
     THR,
+    TPRE1,
     TQ1,
     V_S,
     W_GIN,
@@ -99,17 +102,21 @@ def _sign(v: float) -> float:
 @inline
 def ring_spring(y, p, g: int) -> float:
     """Torque of the torque springs and travel stop on ring g, T_rg + D T_pre (eqs. 9.6, 9.9)."""
-    gam = p[G1 + g]
-    k = p[KRG1 + g]
-    delta = y[TH_R + g] - y[TH_GIN] / gam
-    ddelta = y[W_R + g] - y[W_GIN] / gam
-    s = _sign(delta)
+    ig = p[IG1 + g]
+    delta = y[TH_R + g] - y[TH_GIN] * ig
+    ddelta = y[W_R + g] - y[W_GIN] * ig
     ad = abs(delta)
-    big_d = s * step(ad, 0.0, p[TQ1], 0.0, 1.0)  # eq. 9.9
-    torque = k * delta + p[CRG] * ddelta + big_d * k * p[TH_RG0]
+    # D of eq. 9.9: sign(delta) Step(|delta|, 0, theta_q1, 0, 1), the cubic written out.
+    if ad < p[TQ1]:
+        r = ad * p[ITQ1]
+        big_d = math.copysign(r * r * (3.0 - 2.0 * r), delta)
+    else:
+        big_d = math.copysign(1.0, delta)
+    torque = p[KRG1 + g] * delta + p[CRG] * ddelta + big_d * p[TPRE1 + g]  # eq. 9.6 + D T_pre
     # Ring travel limit |dtheta_rg| <= theta_1 / 2 + theta_gap (ch. 8.2), as an App. A contact.
     q = ad - p[RTRAV]
     if q > 0.0:
+        s = _sign(delta)
         torque += s * impact(q, s * ddelta, p[KSR], p[CSR], p[NEXP], p[Q1])
     return torque
 
@@ -117,15 +124,15 @@ def ring_spring(y, p, g: int) -> float:
 @inline
 def angles(y, d, p, g: int):
     """Return (phi, dphi, u, du) of the sleeve prong against ring g and its dog gear."""
-    gam = p[G1 + g]
+    ig = p[IG1 + g]
     phi = y[TH_S] - y[TH_R + g] - d[D_PHI0 + g] - d[D_KG] * p[PITCH]
     dphi = y[W_S] - y[W_R + g]
-    u = phi + y[TH_R + g] - y[TH_GIN] / gam
-    du = y[W_S] - y[W_GIN] / gam
+    u = phi + y[TH_R + g] - y[TH_GIN] * ig
+    du = y[W_S] - y[W_GIN] * ig
     return phi, dphi, u, du
 
 
-@kernel
+@inline
 def sync_torques(y, d, p):
     """Contact torques (on sleeve, on target ring, on target dog gear) of eqs. 9.10-9.22."""
     g = int(d[D_GEAR])
@@ -141,7 +148,7 @@ def sync_torques(y, d, p):
     fm = p[FA] * p[RM]
     if mode == M_RCHAM:
         # S1 = side; chamfer kinematics xdot = (w_s - w_r) R_out cot(beta) (ch. 9.2).
-        xdot = -side * p[ROUT] / p[TAN_BR] * dphi
+        xdot = -side * p[COT_R] * dphi
         ft = chamfer_force(p[FA], p[CA], xdot, p[MUS], p[TAN_BR], _V_EPS) * p[RM]
         ts -= side * ft  # eq. 9.10
         tr += side * ft  # eq. 9.11
@@ -160,7 +167,7 @@ def sync_torques(y, d, p):
             tr += s * t_sr
     if mode == M_DCHAM:
         # S3 = -side; chamfer kinematics xdot = (w_s - w_g) R_out cot(beta).
-        xdot = side * p[ROUT] / p[TAN_BD] * du
+        xdot = side * p[COT_D] * du
         ft = chamfer_force(p[FA], p[CA], xdot, p[MUS2], p[TAN_BD], _V_EPS) * p[RM]
         ts += side * ft  # eq. 9.17
         tg -= side * ft  # eq. 9.19
@@ -185,7 +192,7 @@ def sync_torques(y, d, p):
     return ts, tr, tg
 
 
-@kernel
+@inline
 def lock(y, d, p, g: int) -> None:
     """Enter stage 6: sleeve, ring and dog gear share one speed (eqs. 9.25-9.26).
 
@@ -204,7 +211,7 @@ def lock(y, d, p, g: int) -> None:
     d[D_MODE] = M_BOTTOM
 
 
-@kernel
+@inline
 def label(y, d, p):
     """Stage 0-6 and sub-state (0 none, 1 a, 2 b, 3 c) of Table 9.1 for the present state."""
     g = int(d[D_GEAR])
@@ -243,18 +250,18 @@ def label(y, d, p):
     return 5, ab_c
 
 
-@kernel
+@inline
 def update_axial(y, d, p, t: float, ev, cnt) -> None:
     """Advance the sleeve's discrete axial mode at a step boundary (Table 9.1 transitions)."""
     g = int(d[D_GEAR])
     if g < 0:
         return
-    gam = p[G1 + g]
     if d[D_LOCK] > 0.0:
         # Stage 6: enforce eq. 9.26 exactly against round-off.
-        y[W_S] = y[W_GIN] / gam
+        y[W_S] = y[W_GIN] * p[IG1 + g]
         y[W_R + g] = y[W_S]
-        _relabel(y, d, p, t, ev, cnt)
+        if d[D_STAGE] != 6.0:
+            _relabel(y, d, p, t, ev, cnt)
         return
     fdir = d[D_FDIR]
     mode = int(d[D_MODE])
@@ -282,8 +289,8 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     two_dl = 2.0 * p[DL]
     ring_bot = p[X1] + two_dl
     dog_bot = p[X2] + two_dl
-    cot_r = p[ROUT] / p[TAN_BR]
-    cot_d = p[ROUT] / p[TAN_BD]
+    cot_r = p[COT_R]
+    cot_d = p[COT_D]
     v = y[V_S]
     if mode == M_NEUTRAL:
         mode = M_FREE
