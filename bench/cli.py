@@ -52,17 +52,27 @@ def simulate_cmd(
     ] = 1800.0,
     dspeed_rpm: Annotated[
         float | None,
-        typer.Option("--dspeed-rpm", help="Speed-difference threshold that starts phase IV (rpm)."),
+        typer.Option(
+            "--dspeed-rpm",
+            help="Speed-difference threshold that starts phase IV (rpm) [default: 10].",
+        ),
     ] = None,
     spring: Annotated[
         float | None,
-        typer.Option("--spring-nm-per-rad", help="Torque-spring stiffness k_rg of every gear."),
+        typer.Option(
+            "--spring-nm-per-rad",
+            help="Torque-spring stiffness k_rg of every gear (Nm/rad) [default: 2500, Table 9.4].",
+        ),
     ] = None,
     chamfer_deg: Annotated[
-        float | None, typer.Option("--chamfer-deg", help="Dog-gear chamfer angle beta (deg).")
+        float | None,
+        typer.Option("--chamfer-deg", help="Dog-gear chamfer angle beta (deg) [default: 60]."),
     ] = None,
     motor_inertia: Annotated[
-        float | None, typer.Option("--motor-inertia", help="Motor inertia J_m (kg m2).")
+        float | None,
+        typer.Option(
+            "--motor-inertia", help="Motor inertia J_m (kg m2) [default: 0.04, Table 10.1]."
+        ),
     ] = None,
     profile: Annotated[
         Profile,
@@ -70,11 +80,15 @@ def simulate_cmd(
     ] = Profile.step,
     demand_torque: Annotated[
         float | None,
-        typer.Option("--demand-torque-nm", help="Demand torque T of eqs. 5.1 / 9.27 (Nm)."),
+        typer.Option(
+            "--demand-torque-nm", help="Demand torque T of eqs. 5.1 / 9.27 (Nm) [default: 80]."
+        ),
     ] = None,
     torque_phase: Annotated[
         float | None,
-        typer.Option("--torque-phase-s", help="Torque reduction/restoration time t_q1 (s)."),
+        typer.Option(
+            "--torque-phase-s", help="Torque reduction/restoration time t_q1 (s) [default: 0.25]."
+        ),
     ] = None,
     no_restore: Annotated[
         bool,
@@ -97,8 +111,10 @@ def simulate_cmd(
 
     The run starts engaged in --from-gear at --motor-rpm under the demand torque, then goes
     through the SHIFT phases I-V of thesis ch. 9.4. Metrics: max |jerk| (eq. 4.34) and
-    half-shaft torque peak from the start of phase IV to 0.2 s after lock-up, engaging time
-    (phase IV start to stage 6), shifting time (phase I start to phase V end).
+    half-shaft torque peak at engagement (from lock-up, stage 6, over the next 0.2 s, as the
+    thesis's Tables 6.2-6.4 and Fig. 9.7 take them), engaging time (phase IV start to
+    stage 6), shifting time (phase I start to phase V end). Each phase's own peak and jerk
+    are listed too.
     """
     if out is not None and out.suffix.lower() not in (".csv", ".npz"):
         _fail(f"--out {out}: the extension must be .csv or .npz")
@@ -189,8 +205,8 @@ def _print_summary(result: Result) -> None:
         table.add_column("metric")
         table.add_column("value", justify="right")
         table.add_row("engaged", "yes" if s.engaged else "[red]no[/]")
-        table.add_row("max |jerk|", _fmt(s.max_jerk_mps3, "m/s3"))
-        table.add_row("half-shaft torque peak", _fmt(s.torque_peak_nm, "Nm"))
+        table.add_row("max |jerk| at engagement", _fmt(s.max_jerk_mps3, "m/s3"))
+        table.add_row("half-shaft torque peak at engagement", _fmt(s.torque_peak_nm, "Nm"))
         table.add_row("engaging time", _fmt(s.engaging_time_s, "ms", 1e3, 1))
         table.add_row("shifting time", _fmt(s.shift_time_s, "s", 1.0, 3))
         out.print(table)

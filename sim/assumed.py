@@ -44,36 +44,45 @@ ASSUMED: dict[str, Assumed] = {
     "r_out": Assumed(0.050, "m", "outside radius of ring and dog gear (model-notes)"),
     # Tooth geometry (ch. 8-9, Table 9.1); see docs/model.md for the configuration-space form.
     "chamfer_axial_m": Assumed(
-        2e-5,
+        1.38e-05,
         "m",
-        "chamfer axial length Delta L; stage bounds need x_1 + 2 Delta L <= x_2 (model-notes)",
+        "chamfer axial length Delta L, fitted to Tables 9.3/9.5 (search range 0.01-1 mm): the "
+        "relative kinetic energy at 10 rpm deflects a 2500 Nm/rad spring by only a few mrad, "
+        "so a wider chamfer blocks the prong for good; model-notes' 1.5 mm start never engaged",
+        fitted=True,
     ),
     "ring_tooth_rad": Assumed(
-        0.20,
+        0.1646,
         "rad",
         "theta_1 as Table 9.1 uses it: the window of prong angles (groove plus both chamfers) "
-        "through which a prong enters the ring; below the 0.785 rad pitch",
+        "through which a prong enters the ring; below the 0.785 rad pitch; fitted to Tables "
+        "9.3/9.5 (model-notes start 0.25)",
+        fitted=True,
     ),
     "tip_offset_rad": Assumed(
-        0.0005,
+        0.000101,
         "rad",
         "theta_c of Fig. 8.2(b): the ring deflection at which a sleeve prong on the ring flank "
-        "reaches the dog-gear chamfer",
+        "reaches the dog-gear chamfer; fitted to Tables 9.3/9.5",
+        fitted=True,
     ),
     "ring_gap_rad": Assumed(0.015, "rad", "theta_gap of the ring travel limit (model-notes)"),
     "precompression_rad": Assumed(
-        0.001,
+        0.00149,
         "rad",
         "spring pre-compression theta_rg0, T_pre = k_rg theta_rg0: enough to hold the ring "
         "against the ~1 Nm chamfer force; the 0.05-0.1 rad of model-notes gives 125-250 Nm "
-        "with k_rg = 2500 Nm/rad, more than the prong can ever overcome",
+        "with k_rg = 2500 Nm/rad, more than the prong can ever overcome; fitted to Tables 9.3/9.5",
+        fitted=True,
     ),
     "preload_ramp_rad": Assumed(0.001, "rad", "theta_q1 of D, eq. 9.9"),
     "ring_phase_rad": Assumed(
-        0.0,
+        -0.0575,
         "rad",
         "angle of the sleeve prong from the target ring's groove centre when the sleeve "
-        "leaves neutral (phase IV); the thesis does not state the alignment",
+        "leaves neutral (phase IV), positive in the direction the prong moves relative to "
+        "the ring; the thesis does not state the alignment",
+        fitted=True,
     ),
     # Shift control.
     "kp_nms_per_rad": Assumed(
