@@ -97,6 +97,12 @@ ASSUMED: dict[str, Assumed] = {
     "nudge_after_s": Assumed(
         0.02, "s", "time the sleeve must sit blocked on a tooth head before the motor nudges"
     ),
+    "nudge_speed_rpm": Assumed(
+        10.0,
+        "rpm",
+        "speed difference the motor holds while it turns the dog gear off a tooth it is stuck "
+        "on; the thesis's threshold speed difference (ch. 9.5)",
+    ),
     "lock_speed_tol_rad_s": Assumed(
         0.01, "rad/s", "speed match of sleeve and dog gear taken as 'identical' for stage 6"
     ),

@@ -41,6 +41,7 @@ from sim.layout import (
     M_RHEAD,
     NUDGE_AFTER,
     NUDGE_T,
+    NUDGE_W,
     PROFILE,
     RESTORE,
     RING_PHASE,
@@ -158,11 +159,11 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
         elif not on_tooth:
             d[D_NUDGING] = 0.0
         if d[D_NUDGING] > 0.0:
-            # Back into speed mode, holding the threshold speed difference, with the torque
-            # capped so the dog gear is turned gently rather than kicked.
+            # Back into speed mode, holding a small speed difference (nudge_speed_rpm), with
+            # the torque capped so the dog gear is turned gently rather than kicked.
             g = int(d[D_GEAR])
             gam = p[G1 + g]
-            err = gam * (y[W_S] + d[D_SGN] * p[DW_THR]) - y[W_GIN]
+            err = gam * (y[W_S] + d[D_SGN] * p[NUDGE_W]) - y[W_GIN]
             tm = p[KP] * err + p[KI] * d[D_INTEG]
             if abs(tm) < p[NUDGE_T] or tm * err < 0.0:
                 d[D_INTEG] += err * p[DT]

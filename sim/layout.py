@@ -25,7 +25,7 @@ _P_NAMES = (
     "NEXP Q1 MUS MUS2 MUSG RM ROUT TAN_BR TAN_BD DL THR THD CR CLR THC RTRAV TH_RG0 TQ1 "
     "T_DEM TQ_PH SP_PH DW_THR TLIM KP KI NUDGE_T NUDGE_AFTER LOCK_TOL PROFILE RESTORE DT "
     "POST_WIN RING_PHASE IJ_M IJ_DOUT IJ_H IJ_V IJ_S IJ_GIN IJ_R IM_S IG1 IG2 IG3 COT_R COT_D "
-    "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1"
+    "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1 NUDGE_W"
 ).split()
 P_INDEX = {name: i for i, name in enumerate(_P_NAMES)}
 NP = len(_P_NAMES)
@@ -36,7 +36,7 @@ NP = len(_P_NAMES)
     TAN_BD, DL, THR, THD, CR, CLR, THC, RTRAV, TH_RG0, TQ1, T_DEM, TQ_PH, SP_PH, DW_THR, TLIM,
     KP, KI, NUDGE_T, NUDGE_AFTER, LOCK_TOL, PROFILE, RESTORE, DT, POST_WIN, RING_PHASE,
     IJ_M, IJ_DOUT, IJ_H, IJ_V, IJ_S, IJ_GIN, IJ_R, IM_S, IG1, IG2, IG3, COT_R, COT_D,
-    IJ_LOCK1, IJ_LOCK2, IJ_LOCK3, TPRE1, TPRE2, TPRE3, ITQ1,
+    IJ_LOCK1, IJ_LOCK2, IJ_LOCK3, TPRE1, TPRE2, TPRE3, ITQ1, NUDGE_W,
 ) = range(NP)  # fmt: skip
 
 # Discrete state vector (floats, so one array carries it all).
@@ -119,6 +119,7 @@ def pack(params: Params) -> np.ndarray:
     p[DW_THR] = ct.dspeed_rpm * math.pi / 30.0
     p[TLIM], p[KP], p[KI] = ct.torque_limit_nm, ct.kp_nms_per_rad, ct.ki_nm_per_rad
     p[NUDGE_T], p[NUDGE_AFTER] = ct.nudge_torque_nm, ct.nudge_after_s
+    p[NUDGE_W] = ct.nudge_speed_rpm * math.pi / 30.0
     p[LOCK_TOL] = ct.lock_speed_tol_rad_s
     p[DT], p[POST_WIN] = nu.dt_s, nu.post_lock_window_s
     # Reciprocals, so the hot loop multiplies instead of dividing.

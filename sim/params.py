@@ -235,6 +235,7 @@ class Control(_Validated):
     ki_nm_per_rad: float = _a("ki_nm_per_rad", "K_i", "Nm/rad", lo_open=False)
     nudge_torque_nm: float = _a("nudge_torque_nm", "T_nudge", "Nm", lo_open=False)
     nudge_after_s: float = _a("nudge_after_s", "t_nudge", "s")
+    nudge_speed_rpm: float = _a("nudge_speed_rpm", "Delta omega_nudge", "rpm")
     lock_speed_tol_rad_s: float = _a("lock_speed_tol_rad_s", "omega_lock", "rad/s")
 
 

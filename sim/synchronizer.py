@@ -366,7 +366,11 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     y[X_S] = x
     y[V_S] = v
     d[D_MODE] = mode
-    if (mode == M_RHEAD and abs(dphi) < _STUCK_W) or (mode == M_DHEAD and abs(du) < _STUCK_W):
+    # A prong held on a ring tooth (head or chamfer) or a dog tooth with next to no relative
+    # motion is stuck: the shift control counts how long (head-on-head, Fig. 9.3f).
+    on_ring = mode == M_RHEAD or mode == M_RCHAM
+    on_dog = mode == M_DHEAD or mode == M_DCHAM
+    if (on_ring and abs(dphi) < _STUCK_W) or (on_dog and abs(du) < _STUCK_W):
         d[D_HEADT] += p[DT]
     else:
         d[D_HEADT] = 0.0

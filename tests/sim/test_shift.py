@@ -92,3 +92,48 @@ def test_plant_is_the_same_kernel_as_simulate() -> None:
         if name in ("stage", "substate", "phase"):
             continue
         assert rows[k, i] == pytest.approx(r[name][k], rel=1e-12, abs=1e-12), name
+
+
+def test_head_on_head_the_motor_turns_the_dog_gear_off_the_tooth() -> None:
+    # A speed difference of 0.2 rpm leaves the prong sitting on the dog tooth (Fig. 9.3f).
+    params = Params().replace(control={"dspeed_rpm": 0.2})
+    r = simulate(Scenario(gears=(1, 2), motor_rpm=1500.0, params=params))
+    nudges = [e for e in r.events if e.kind == "nudge"]
+    assert nudges, [e.value for e in r.events if e.kind == "stage"]
+    s = r.shifts[0]
+    assert s.engaged
+    assert s.engage_start_s < nudges[0].t_s < s.lock_s
+
+
+def test_released_guide_ring_springs_back_to_centre() -> None:
+    from sim import layout as L
+
+    plant = Plant(Params(), gear=1, motor_rpm=1500.0, motor_torque_nm=0.0)
+
+    def deflection() -> float:
+        y, p = plant._y, plant._p  # the test reads the plant's state directly
+        return float(y[L.TH_R] - y[L.TH_GIN] / p[L.G1])
+
+    held = deflection()
+    assert held > 5e-4  # engaged: the ring is held deflected by the prong
+    plant.command(shift_force=-1)
+    while plant.outputs().sleeve_travel_m > 0.0:
+        plant.step(1e-3)
+    assert plant.outputs().stage == 0
+    samples = []
+    for _ in range(200):
+        plant.step(1e-4)
+        samples.append(deflection())
+    # Free of the prong, the ring oscillates about its centre on the preloaded springs.
+    assert abs(float(np.mean(samples))) < 0.2 * held
+    assert min(samples) < 0.0 < max(samples)
+
+
+def test_plant_rejects_bad_commands() -> None:
+    plant = Plant(Params(), gear=2)
+    with pytest.raises(ValueError, match="shift_force"):
+        plant.command(shift_force=2)
+    with pytest.raises(ValueError, match="neutral"):
+        plant.command(target_gear=3)
+    with pytest.raises(ValueError, match="gears are 1, 2, 3"):
+        Plant(Params(), gear=4)

@@ -18,7 +18,7 @@ def test_every_row_engages(results) -> None:  # type: ignore[no-untyped-def]
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not met yet: the unstated geometry is not fitted; see docs/validation.md",
+    reason="not met: 2 of 17 rows within both tolerances after the fit; see docs/validation.md",
 )
 def test_rows_within_tolerance(results) -> None:  # type: ignore[no-untyped-def]
     bad = [
@@ -34,7 +34,7 @@ def test_rows_within_tolerance(results) -> None:  # type: ignore[no-untyped-def]
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not met yet: the model gives the soft spring the smaller peak at 30 rpm",
+    reason="not met: the stiff spring does not halve the 30 rpm peak nor lengthen the engagement",
 )
 def test_soft_spring_gives_much_larger_peak_table_9_5(results) -> None:  # type: ignore[no-untyped-def]
     soft = next(m for r, m in results.items() if r.table == "9.5" and r.k_rg == 100.0)
