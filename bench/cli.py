@@ -178,6 +178,13 @@ def _apply_options(
 
 
 def _run_with_progress(scenario: Scenario, quiet: bool) -> Result:
+    from sim.kernel import is_cached
+
+    if not is_cached():
+        console.print(
+            "compiling the simulation kernel (first run after install only, about 30 s; "
+            "later runs load it from numba's cache)"
+        )
     if quiet:
         return simulate(scenario)
     with Progress(

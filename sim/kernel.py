@@ -164,4 +164,11 @@ def run(
     return t, k_rec
 
 
-__all__ = ["NCH", "rhs", "run"]
+def is_cached() -> bool:
+    """Whether numba's on-disk cache holds a compiled run() next to this file."""
+    from pathlib import Path
+
+    return any((Path(__file__).parent / "__pycache__").glob("kernel.run-*.nbi"))
+
+
+__all__ = ["NCH", "is_cached", "rhs", "run"]
