@@ -15,7 +15,7 @@ from dataclasses import dataclass
 class Assumed:
     """One value the thesis leaves out."""
 
-    value: float
+    value: float | tuple[float, ...]
     unit: str
     reason: str
     fitted: bool = False
@@ -77,11 +77,11 @@ ASSUMED: dict[str, Assumed] = {
     ),
     "preload_ramp_rad": Assumed(0.001, "rad", "theta_q1 of D, eq. 9.9"),
     "ring_phase_rad": Assumed(
-        -0.0575,
+        (-0.0813, -0.0691, -0.0651),
         "rad",
         "angle of the sleeve prong from the target ring's groove centre when the sleeve "
-        "leaves neutral (phase IV), positive in the direction the prong moves relative to "
-        "the ring; the thesis does not state the alignment",
+        "leaves neutral (phase IV), one per gear, positive in the direction the prong moves "
+        "relative to the ring; the thesis does not state the alignment",
         fitted=True,
     ),
     # Shift control.

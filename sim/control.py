@@ -141,7 +141,7 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             d[D_MODE] = M_FREE
             # The prong starts at ring_phase from the groove centre, counted positive in the
             # direction it moves relative to the ring (the dog gear is ahead when SGN > 0).
-            d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] + d[D_SGN] * p[RING_PHASE]
+            d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] + d[D_SGN] * p[RING_PHASE + g]
             d[D_KG] = 0.0
             d[D_HEADT] = 0.0
             d[D_T_IV] = t

@@ -24,7 +24,8 @@ _P_NAMES = (
     "FR CD AF RHO GRAV SIN_INC VEPS PITCH FA CA X1 X2 XMAX KRG1 KRG2 KRG3 CRG KSR KSG CSR CSG "
     "NEXP Q1 MUS MUS2 MUSG RM ROUT TAN_BR TAN_BD DL THR THD CR CLR THC RTRAV TH_RG0 TQ1 "
     "T_DEM TQ_PH SP_PH DW_THR TLIM KP KI NUDGE_T NUDGE_AFTER LOCK_TOL PROFILE RESTORE DT "
-    "POST_WIN RING_PHASE IJ_M IJ_DOUT IJ_H IJ_V IJ_S IJ_GIN IJ_R IM_S IG1 IG2 IG3 COT_R COT_D "
+    "POST_WIN RING_PHASE RING_PHASE_2 RING_PHASE_3 "
+    "IJ_M IJ_DOUT IJ_H IJ_V IJ_S IJ_GIN IJ_R IM_S IG1 IG2 IG3 COT_R COT_D "
     "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1 NUDGE_W"
 ).split()
 P_INDEX = {name: i for i, name in enumerate(_P_NAMES)}
@@ -34,7 +35,8 @@ NP = len(_P_NAMES)
     C1, C2, C3, C4, CM, CT, FR, CD, AF, RHO, GRAV, SIN_INC, VEPS, PITCH, FA, CA, X1, X2, XMAX,
     KRG1, KRG2, KRG3, CRG, KSR, KSG, CSR, CSG, NEXP, Q1, MUS, MUS2, MUSG, RM, ROUT, TAN_BR,
     TAN_BD, DL, THR, THD, CR, CLR, THC, RTRAV, TH_RG0, TQ1, T_DEM, TQ_PH, SP_PH, DW_THR, TLIM,
-    KP, KI, NUDGE_T, NUDGE_AFTER, LOCK_TOL, PROFILE, RESTORE, DT, POST_WIN, RING_PHASE,
+    KP, KI, NUDGE_T, NUDGE_AFTER, LOCK_TOL, PROFILE, RESTORE, DT, POST_WIN,
+    RING_PHASE, _RING_PHASE_2, _RING_PHASE_3,
     IJ_M, IJ_DOUT, IJ_H, IJ_V, IJ_S, IJ_GIN, IJ_R, IM_S, IG1, IG2, IG3, COT_R, COT_D,
     IJ_LOCK1, IJ_LOCK2, IJ_LOCK3, TPRE1, TPRE2, TPRE3, ITQ1, NUDGE_W,
 ) = range(NP)  # fmt: skip
@@ -114,7 +116,8 @@ def pack(params: Params) -> np.ndarray:
     p[CLR] = sy.clearance_rad
     p[CR] = 0.5 * sy.clearance_rad
     p[THC], p[RTRAV] = sy.tip_offset_rad, sy.ring_travel_rad
-    p[TH_RG0], p[TQ1], p[RING_PHASE] = sy.precompression_rad, sy.preload_ramp_rad, sy.ring_phase_rad
+    p[TH_RG0], p[TQ1] = sy.precompression_rad, sy.preload_ramp_rad
+    p[RING_PHASE : RING_PHASE + 3] = sy.ring_phase_rad
     p[T_DEM], p[TQ_PH], p[SP_PH] = ct.demand_torque_nm, ct.torque_phase_s, ct.speed_phase_s
     p[DW_THR] = ct.dspeed_rpm * math.pi / 30.0
     p[TLIM], p[KP], p[KI] = ct.torque_limit_nm, ct.kp_nms_per_rad, ct.ki_nm_per_rad

@@ -162,7 +162,9 @@ class Synchronizer(_Validated):
     ring_gap_rad: float = _a("ring_gap_rad", "theta_gap", "rad", lo_open=False)
     precompression_rad: float = _a("precompression_rad", "theta_rg0", "rad", lo_open=False)
     preload_ramp_rad: float = _a("preload_ramp_rad", "theta_q1", "rad")
-    ring_phase_rad: float = _a("ring_phase_rad", "phi_0", "rad", -math.pi, math.pi)
+    ring_phase_rad: tuple[float, float, float] = _a(
+        "ring_phase_rad", "phi_0 (rings 1-3)", "rad", -math.pi, math.pi
+    )
 
     # Fields without a range are geometry the validator checks together below.
 

@@ -162,7 +162,9 @@ class Plant:
             self._d[L.D_GEAR] = target_gear - 1
             self._d[L.D_KG] = 0.0
             g = target_gear - 1
-            self._d[L.D_PHI0 + g] = self._y[L.TH_S] - self._y[L.TH_R + g] - self._p[L.RING_PHASE]
+            self._d[L.D_PHI0 + g] = (
+                self._y[L.TH_S] - self._y[L.TH_R + g] - self._p[L.RING_PHASE + g]
+            )
 
     def step(self, dt_s: float, rec: np.ndarray | None = None) -> PlantOutputs:
         """Advance by dt_s (a whole number of integrator steps), optionally recording rows."""

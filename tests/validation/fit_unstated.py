@@ -1,6 +1,10 @@
 """Fit the unstated synchronizer values to thesis Tables 9.3 and 9.5 (and only to them).
 
     python -m tests.validation.fit_unstated [--points N] [--seed S] [--workers W]
+    python -m tests.validation.fit_unstated --phases
+
+The first form searches the geometry; --phases then scans each gear's prong alignment
+(ring_phase_rad) over the rows that shift into that gear, the other values as in force.
 
 Random (Latin hypercube) search, since the objective is not smooth: where a prong lands
 decides its path through Table 9.1, and a small change in a value can switch the path.
@@ -44,17 +48,20 @@ FACTORS = (
     Factor("tip_offset_rad", 1e-4, 1e-2, log=True),
     Factor("chamfer_axial_m", 1e-5, 1e-3, log=True),
     Factor("ring_tooth_rad", 0.05, 0.5),
-    Factor("ring_phase_frac", -1.0, 1.0),  # of the groove half-clearance
+    Factor("ring_phase_frac", -1.0, 1.0),  # of the groove half-clearance, all gears
     Factor("precompression_rad", 1e-4, 1e-2, log=True),
 )
 
 
 def params_for(values: dict[str, float]) -> Params:
     """Params with the fitted values set (ring_phase given as a fraction of theta_clr / 2)."""
-    sync = {k: v for k, v in values.items() if k != "ring_phase_frac"}
+    sync = {k: v for k, v in values.items() if not k.startswith("ring_phase_frac")}
     p = Params().replace(synchronizer=sync)
     half = 0.5 * p.synchronizer.clearance_rad
-    return p.replace(synchronizer={"ring_phase_rad": values["ring_phase_frac"] * half})
+    fracs = [
+        values.get(f"ring_phase_frac_{g}", values.get("ring_phase_frac", 0.0)) for g in (1, 2, 3)
+    ]
+    return p.replace(synchronizer={"ring_phase_rad": [f * half for f in fracs]})
 
 
 def objective(values: dict[str, float]) -> float:
@@ -63,15 +70,43 @@ def objective(values: dict[str, float]) -> float:
         params = params_for(values)
     except ParameterError:
         return math.inf
+    return row_error(ROWS, params)
+
+
+def row_error(rows: list, params: Params) -> float:  # type: ignore[type-arg]
+    """Mean squared log error of torque peak and engaging time over rows."""
     err = 0.0
-    for row in ROWS:
+    for row in rows:
         m = run_row(row, params)
         if not m.engaged:
             err += 2.0
             continue
         err += math.log(m.torque_peak_nm / row.peak) ** 2
         err += math.log(m.engaging_time_s / row.time_s) ** 2
-    return err / len(ROWS)
+    return err / len(rows)
+
+
+def scan_phases(n: int = 41) -> list[float]:
+    """Best alignment per gear, as a fraction of theta_clr / 2 (the gears are separable)."""
+    base = Params()
+    half = 0.5 * base.synchronizer.clearance_rad
+    best = []
+    for gear in (1, 2, 3):
+        rows = [r for r in ROWS if r.gears[1] == gear]
+        scores = []
+        for frac in np.linspace(-1.0, 1.0, n):
+            phases = list(base.synchronizer.ring_phase_rad)
+            phases[gear - 1] = float(frac) * half
+            scores.append(
+                (
+                    row_error(rows, base.replace(synchronizer={"ring_phase_rad": phases})),
+                    float(frac),
+                )
+            )
+        err, frac = min(scores)
+        print(f"gear {gear}: best fraction {frac:+.2f} ({frac * half:+.4f} rad), error {err:.4f}")
+        best.append(frac * half)
+    return best
 
 
 def _eval(u: np.ndarray) -> tuple[float, dict[str, float]]:
@@ -85,7 +120,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="fit-unstated.json")
+    ap.add_argument("--phases", action="store_true", help="scan the per-gear alignment only")
     args = ap.parse_args()
+    if args.phases:
+        print("ring_phase_rad =", [round(v, 4) for v in scan_phases()])
+        return
     sample = qmc.LatinHypercube(d=len(FACTORS), seed=args.seed).random(args.points)
     results = []
     with ProcessPoolExecutor(args.workers) as pool:

@@ -19,6 +19,10 @@ def _pct(model: float, thesis: float) -> str:
     return f"{100 * (model - thesis) / thesis:+.0f}%"
 
 
+def _val(v: float | tuple[float, ...]) -> str:
+    return ", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}"
+
+
 def build() -> str:
     """Return the markdown text of the validation report."""
     lines = [
@@ -34,9 +38,11 @@ def build() -> str:
         " t_eng thesis (s) | t_eng model | dev | within |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    n_ok = 0
+    n_ok = n_peak = n_time = 0
     for row in ROWS:
         m = run_row(row)
+        n_peak += m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL)
+        n_time += m.engaged and within(m.engaging_time_s, row.time_s, TIME_TOL)
         ok = (
             m.engaged
             and within(m.torque_peak_nm, row.peak, PEAK_TOL)
@@ -51,7 +57,8 @@ def build() -> str:
         )
     lines += [
         "",
-        f"{n_ok} of {len(ROWS)} rows within both tolerances.",
+        f"{n_ok} of {len(ROWS)} rows within both tolerances; torque peak within "
+        f"{PEAK_TOL:.0%} in {n_peak}, engaging time within {TIME_TOL:.0%} in {n_time}.",
         "",
         "## Assumed values used",
         "",
@@ -60,7 +67,7 @@ def build() -> str:
     ]
     for name, a in ASSUMED.items():
         lines.append(
-            f"| {name} | {a.value:g} | {a.unit} | {'yes' if a.fitted else 'no'} | {a.reason} |"
+            f"| {name} | {_val(a.value)} | {a.unit} | {'yes' if a.fitted else 'no'} | {a.reason} |"
         )
     return "\n".join(lines) + "\n"
 
