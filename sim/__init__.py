@@ -3,7 +3,7 @@
 from sim.params import ParameterError, Params, load_params
 from sim.result import Result, ShiftMetrics
 from sim.scenario import Scenario
-from sim.simulate import Plant, PlantOutputs, simulate
+from sim.simulate import Plant, PlantOutputs, SimulationError, simulate
 
 __all__ = [
     "ParameterError",
@@ -13,6 +13,7 @@ __all__ = [
     "Result",
     "Scenario",
     "ShiftMetrics",
+    "SimulationError",
     "load_params",
     "simulate",
 ]

@@ -16,13 +16,10 @@ from sim.layout import (
     D_MODE,
     D_NUDGING,
     D_PHASE,
-    D_PHI0,
     D_SGN,
     D_SHIFT_K,
     D_SIDE,
     D_T0,
-    D_T_IV,
-    D_T_LOCK,
     D_T_V_END,
     D_TGOAL,
     D_TM,
@@ -38,25 +35,37 @@ from sim.layout import (
     M_DCHAM,
     M_DHEAD,
     M_FREE,
+    M_NEUTRAL,
+    M_RCHAM,
     M_RHEAD,
     NUDGE_AFTER,
     NUDGE_T,
     NUDGE_W,
     PROFILE,
     RESTORE,
-    RING_PHASE,
     SP_PH,
     T_DEM,
-    TH_R,
-    TH_S,
     TLIM,
     TQ_PH,
     W_GIN,
     W_S,
 )  # fmt: skip
-from sim.synchronizer import _log
+from sim.synchronizer import _log, begin_engagement
 
 PROFILE_STEP, PROFILE_BUMP = 0, 1
+
+
+@inline
+def pi_torque(err: float, d, p, limit: float) -> float:
+    """PI speed loop of Fig. 5.2 on a motor-side speed error (rad/s), clamped to +-limit.
+
+    Conditional integration: the integrator holds while the output sits at the limit and
+    the error would drive it further, so the loop does not wind up.
+    """
+    tm = p[KP] * err + p[KI] * d[D_INTEG]
+    if abs(tm) < limit or tm * err < 0.0:
+        d[D_INTEG] += err * p[DT]
+    return max(-limit, min(limit, tm))
 
 
 @inline
@@ -107,7 +116,7 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             _log(ev, cnt, t, EV_PHASE, 2.0)
     elif phase == 2:
         tm = 0.0
-        if d[D_MODE] == 6.0:  # M_NEUTRAL
+        if d[D_MODE] == M_NEUTRAL:
             # (III) Active speed synchronisation on the target gear.
             g = int(shift_to[k])
             d[D_GEAR] = g
@@ -130,26 +139,18 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
         # Speed profile of eq. 9.28, tracked by the PI loop of Fig. 5.2.
         ref = d[D_WG0] + (target - d[D_WG0]) * step(t, d[D_T0], d[D_T0] + p[SP_PH], 0.0, 1.0)
         err = gam * (ref - w_g)
-        tm = p[KP] * err + p[KI] * d[D_INTEG]
-        if abs(tm) < p[TLIM] or tm * err < 0.0:
-            d[D_INTEG] += err * p[DT]  # conditional integration: no wind-up at the limit
+        tm = pi_torque(err, d, p, p[TLIM])
         if abs(w_g - w_s) <= p[DW_THR]:
             # (IV) Engage: motor torque zero, shift force on (L = 1, transition z0).
             phase = 4
             tm = 0.0
             d[D_FDIR] = 1.0
-            d[D_MODE] = M_FREE
-            # The prong starts at ring_phase from the groove centre, counted positive in the
-            # direction it moves relative to the ring (the dog gear is ahead when SGN > 0).
-            d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] + d[D_SGN] * p[RING_PHASE + g]
-            d[D_KG] = 0.0
-            d[D_HEADT] = 0.0
-            d[D_T_IV] = t
+            begin_engagement(y, d, p, g)
             _log(ev, cnt, t, EV_PHASE, 4.0)
     elif phase == 4:
         tm = 0.0
         mode = d[D_MODE]
-        on_tooth = mode == M_RHEAD or mode == M_DHEAD or mode == M_DCHAM
+        on_tooth = mode == M_RHEAD or mode == M_RCHAM or mode == M_DHEAD or mode == M_DCHAM
         if d[D_NUDGING] == 0.0 and d[D_HEADT] > p[NUDGE_AFTER]:
             # Head-on-head (Fig. 9.3f): the motor turns the dog gear off the tooth tip,
             # and keeps turning it until the prong has slid off the dog tooth.
@@ -164,16 +165,12 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             g = int(d[D_GEAR])
             gam = p[G1 + g]
             err = gam * (y[W_S] + d[D_SGN] * p[NUDGE_W]) - y[W_GIN]
-            tm = p[KP] * err + p[KI] * d[D_INTEG]
-            if abs(tm) < p[NUDGE_T] or tm * err < 0.0:
-                d[D_INTEG] += err * p[DT]
-            tm = max(-p[NUDGE_T], min(p[NUDGE_T], tm))
+            tm = pi_torque(err, d, p, p[NUDGE_T])
         if d[D_LOCK] > 0.0:
             # (V) Motor torque restoration.
             phase = 5
             tm = 0.0
             d[D_T0] = t
-            d[D_T_LOCK] = t
             d[D_TGOAL] = p[T_DEM] if p[RESTORE] > 0.0 else 0.0
             _log(ev, cnt, t, EV_PHASE, 5.0)
     elif phase == 5:

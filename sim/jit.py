@@ -1,8 +1,41 @@
-"""The one numba decorator the physics kernels use (cached, no Python error checks)."""
+"""The one numba decorator the physics kernels use (cached, no Python error checks).
+
+numba's on-disk cache checks only the file a function is defined in, not the files it
+inlines, so an edit to, say, synchronizer.py would leave a stale compiled run() in
+kernel.py's cache. The cache therefore lives in a folder named after a hash of every
+source file under sim/: any edit compiles afresh.
+"""
 
 from __future__ import annotations
 
-from numba import njit
+import hashlib
+import os
+from pathlib import Path
+
+from numba import config, njit
+
+_SRC = Path(__file__).resolve().parent
+
+
+def source_hash() -> str:
+    """Short hash of the sim package's sources (the key of the kernel cache)."""
+    h = hashlib.sha256()
+    for f in sorted(_SRC.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Folder of the compiled kernels for these sources."""
+    root = os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("XDG_CACHE_HOME")
+    base = Path(root) if root else Path.home() / ".cache"
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        base = base / "harpoon-bench"
+    return base / f"numba-{source_hash()}"
+
+
+config.CACHE_DIR = str(cache_dir())
 
 # error_model="numpy": a division by zero gives inf/nan instead of a Python exception
 # check on every division, which would cost more than the arithmetic in the hot loop.

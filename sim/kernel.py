@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim import powertrain as pt
-from sim.control import shift_control
+from sim.control import pi_torque, shift_control
 from sim.jit import inline, kernel
 from sim.layout import (
     CA,
@@ -27,7 +27,9 @@ from sim.layout import (
     D_SUB,
     D_TM,
     D_TM_EXT,
+    D_WCMD,
     DT,
+    EXT_SPEED,
     FA,
     G1,
     GD,
@@ -48,6 +50,7 @@ from sim.layout import (
     RW,
     TH_GIN,
     TH_R,
+    TLIM,
     V_S,
     W_DOUT,
     W_GIN,
@@ -97,9 +100,9 @@ def rhs(y, d, p, tm: float, a) -> None:
         a[W_S] = (-t_sl + ts) * p[IJ_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20
         if g >= 0:
             a[W_R + g] += tr * p[IJ_R]  # eqs. 9.11, 9.14, 9.18, 9.21
-    fdir = d[D_FDIR]
-    if int(d[D_MODE]) == M_FREE and fdir != 0.0:
-        a[V_S] = (fdir * p[FA] - p[CA] * y[V_S]) * p[IM_S]  # eqs. 9.4, 9.16, 9.23
+    if int(d[D_MODE]) == M_FREE:
+        # eqs. 9.4, 9.16, 9.23; with the force off the damping still acts.
+        a[V_S] = (d[D_FDIR] * p[FA] - p[CA] * y[V_S]) * p[IM_S]
     else:
         a[V_S] = 0.0
     for j in range(NPOS):
@@ -139,12 +142,17 @@ def run(
     a = np.zeros(NX)
     dt = p[DT]
     ext = d[D_EXT] > 0.0
+    speed_mode = d[D_EXT] == EXT_SPEED
     n_rows = rec.shape[0]
     t0 = t
     since_rec = 0
     for i in range(n_steps):
         if ext:
-            d[D_TM] = d[D_TM_EXT]
+            # The bench drives the plant: motor torque, or motor speed through the PI loop.
+            if speed_mode:
+                d[D_TM] = pi_torque(d[D_WCMD] - y[W_M], d, p, p[TLIM])
+            else:
+                d[D_TM] = d[D_TM_EXT]
             d[D_FDIR] = d[D_FEXT]
         else:
             shift_control(y, d, p, t, shift_to, shift_t, ev, cnt)
@@ -165,10 +173,10 @@ def run(
 
 
 def is_cached() -> bool:
-    """Whether numba's on-disk cache holds a compiled run() next to this file."""
-    from pathlib import Path
+    """Whether the kernel cache for these sources holds a compiled run()."""
+    from sim.jit import cache_dir
 
-    return any((Path(__file__).parent / "__pycache__").glob("kernel.run-*.nbi"))
+    return any(cache_dir().rglob("kernel.run-*.nbi"))
 
 
 __all__ = ["NCH", "is_cached", "rhs", "run"]

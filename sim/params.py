@@ -246,7 +246,9 @@ class Numerics(_Validated):
     """Fixed-step integration and sampling."""
 
     _section = "numerics"
-    dt_s: float = _p(2e-5, "dt", "s", 0.0, 1e-3, hi_open=False, source="issue: default 20 us")
+    # Capped at the thesis's largest solver step (5e-5 s, ch. 9.5): above about 1e-4 s a
+    # prong can cross a whole chamfer in one step and the contacts go unstable.
+    dt_s: float = _p(2e-5, "dt", "s", 0.0, 5e-5, hi_open=False, source="issue: default 20 us")
     sample_period_s: float = _p(1e-4, "sample period", "s", 0.0, 0.1, source="recorded channels")
     post_lock_window_s: float = _a("post_lock_window_s", "t_post", "s")
 

@@ -88,6 +88,11 @@ def _num(v: float) -> float | None:
     return None if not np.isfinite(v) else float(v)
 
 
+def _nanmax(values: list[float]) -> float | None:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(max(finite)) if finite else None
+
+
 @dataclass(slots=True)
 class Result:
     """Channels sampled at a fixed period, events, and metrics of every shift."""
@@ -125,8 +130,8 @@ class Result:
         else:
             out = {
                 "engaged": all(s.engaged for s in self.shifts),
-                "max_jerk_mps3": _num(max(s.max_jerk_mps3 for s in self.shifts)),
-                "torque_peak_nm": _num(max(s.torque_peak_nm for s in self.shifts)),
+                "max_jerk_mps3": _nanmax([s.max_jerk_mps3 for s in self.shifts]),
+                "torque_peak_nm": _nanmax([s.torque_peak_nm for s in self.shifts]),
                 "engaging_time_s": _num(sum(s.engaging_time_s for s in self.shifts)),
                 "shift_time_s": _num(sum(s.shift_time_s for s in self.shifts)),
             }
@@ -159,9 +164,19 @@ def _window_stats(t: np.ndarray, torque: np.ndarray, jerk: np.ndarray, a: float,
 
 
 def shift_metrics(
-    channels: dict[str, np.ndarray], events: list[Event], gears: tuple[int, ...], post_s: float
+    channels: dict[str, np.ndarray],
+    events: list[Event],
+    gears: tuple[int, ...],
+    post_s: float,
+    rigid_gain: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> list[ShiftMetrics]:
-    """Split the run into shifts by their phase events and measure each one."""
+    """Split the run into shifts by their phase events and measure each one.
+
+    rigid_gain[g]: half-shaft torque per Nm of motor torque through a rigid driveline in
+    gear g + 1. The engagement's torque peak is taken on the half-shaft torque less that
+    rigid part, so that a torque restoration under way is not counted as shock; without
+    restoration the motor torque is zero and this is the plain half-shaft torque.
+    """
     t = channels["t"]
     torque = channels["t_halfshaft"]
     jerk = channels["jerk"]
@@ -174,7 +189,12 @@ def shift_metrics(
         while i < len(phase_ev) and phase_ev[i][1] != "I":
             i += 1
         if i >= len(phase_ev):
-            break
+            # The run ended before this shift began: report it, not engaged.
+            nan = float("nan")
+            out.append(
+                ShiftMetrics(gears[k], gears[k + 1], False, nan, nan, nan, nan, nan, nan, ())
+            )
+            continue
         starts: dict[str, float] = {}
         j = i
         while j < len(phase_ev):
@@ -206,7 +226,8 @@ def shift_metrics(
         # At and after the engaging point (Tables 6.2-6.4, Fig. 9.7 point D): from lock-up
         # over the post-lock window.
         if engaged:
-            tp, jm = _window_stats(t, torque, jerk, t_lock, min(t_lock + post_s, t_end_run))
+            dynamic = torque - rigid_gain[gears[k + 1] - 1] * channels["t_motor"]
+            tp, jm = _window_stats(t, dynamic, jerk, t_lock, min(t_lock + post_s, t_end_run))
         else:
             tp, jm = float("nan"), float("nan")
         out.append(

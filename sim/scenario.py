@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from sim import layout as L
 from sim.params import ParameterError, Params
+from sim.powertrain import road_load
 
 PROFILES = ("step", "bump")
 
@@ -85,6 +85,30 @@ def packed_params(scenario: Scenario) -> np.ndarray:
     return p
 
 
+def rigid_inertia(p: np.ndarray, gear: int) -> float:
+    """Inertia of the whole driveline in gear (0-based), reflected to the wheel (kg m2)."""
+    gam = p[L.G1 + gear]
+    gd = p[L.GD]
+    ratios = p[L.G1 : L.G1 + 3]
+    j_rings = sum(p[L.J_R] * (gam / ratios[j]) ** 2 for j in range(3) if j != gear)
+    return float(
+        p[L.J_V]
+        + p[L.J_H]
+        + p[L.J_DOUT]
+        + gd**2 * (p[L.J_S] + p[L.J_R] + j_rings + gam**2 * (p[L.J_M] + p[L.J_GIN]))
+    )
+
+
+def rigid_halfshaft_gain(p: np.ndarray, gear: int) -> float:
+    """Half-shaft torque per Nm of motor torque if the driveline in gear were rigid.
+
+    The share of the motor torque, times the ratios, that accelerates the hub and the
+    vehicle; the rest accelerates what is upstream of the half shafts.
+    """
+    gam = p[L.G1 + gear]
+    return float(gam * p[L.GD] * (p[L.J_H] + p[L.J_V]) / rigid_inertia(p, gear))
+
+
 def engaged_state(
     p: np.ndarray, gear: int, motor_rad_s: float, motor_torque_nm: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -102,20 +126,8 @@ def engaged_state(
     w_s = w_gin / gam
     w_v = w_s / gd
     ratios = p[L.G1 : L.G1 + 3]
-    j_rings = sum(p[L.J_R] * (gam / ratios[j]) ** 2 for j in range(3) if j != gear)
-    j_tot = (
-        p[L.J_V]
-        + p[L.J_H]
-        + p[L.J_DOUT]
-        + gd**2 * (p[L.J_S] + p[L.J_R] + j_rings + gam**2 * (p[L.J_M] + p[L.J_GIN]))
-    )
-    v = p[L.RW] * w_v
-    mg = p[L.M_V] * p[L.GRAV]
-    t_load = (
-        mg * p[L.SIN_INC]
-        + p[L.FR] * mg * math.tanh(v / p[L.VEPS])
-        + 0.5 * p[L.CD] * p[L.AF] * p[L.RHO] * v * abs(v)
-    ) * p[L.RW]
+    j_tot = rigid_inertia(p, gear)
+    t_load = road_load(w_v, p)
     net = (motor_torque_nm - p[L.CM] * w_gin) * gam * gd - p[L.CT] * w_v - t_load
     alpha_v = net / j_tot
     t_hv = p[L.J_V] * alpha_v + t_load

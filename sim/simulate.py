@@ -15,11 +15,22 @@ import numpy as np
 from sim import layout as L
 from sim.kernel import run
 from sim.params import Params
-from sim.result import Result, decode_events, shift_metrics
-from sim.scenario import Scenario, engaged_state, packed_params
+from sim.result import Event, Result, decode_events, shift_metrics
+from sim.scenario import Scenario, engaged_state, packed_params, rigid_halfshaft_gain
+from sim.synchronizer import begin_engagement
 
 _EVENT_CAPACITY = 20000
 _CHUNK_S = 0.05
+
+
+class SimulationError(RuntimeError):
+    """The integration failed (state not finite): the step is too large for the contacts."""
+
+
+def check_finite(y: np.ndarray, t: float) -> None:
+    """Raise SimulationError if the state has become non-finite."""
+    if not np.all(np.isfinite(y)):
+        raise SimulationError(f"the state became non-finite by t = {t:.4f} s: reduce numerics.dt_s")
 
 
 def kernel_params(p: np.ndarray) -> tuple[float, ...]:
@@ -51,7 +62,6 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     rec = np.zeros((n_rows, L.NCH))
     ev = np.zeros((_EVENT_CAPACITY, 3))
     cnt = np.zeros(1, dtype=np.int64)
-    rec[0, :] = 0.0
     t = 0.0
     k = 0
     chunk = max(every, round(_CHUNK_S / dt / every) * every)
@@ -61,6 +71,7 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     while done < n_total:
         n = min(chunk, n_total - done)
         t, k = run(y, d, pk, t, n, every, rec, k, ev, cnt, shift_to, shift_t)
+        check_finite(y, t)
         done += n
         if progress is not None:
             progress(t, t_max)
@@ -75,8 +86,9 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
         events=events,
         events_dropped=max(0, int(cnt[0]) - _EVENT_CAPACITY),
     )
+    gains = (rigid_halfshaft_gain(p, 0), rigid_halfshaft_gain(p, 1), rigid_halfshaft_gain(p, 2))
     res.shifts = shift_metrics(
-        channels, events, scenario.gears, scenario.params.numerics.post_lock_window_s
+        channels, events, scenario.gears, scenario.params.numerics.post_lock_window_s, gains
     )
     return res
 
@@ -120,7 +132,7 @@ class Plant:
         self._y, self._d = engaged_state(
             self._p, gear - 1, motor_rpm * math.pi / 30.0, motor_torque_nm
         )
-        self._d[L.D_EXT] = 1.0
+        self._d[L.D_EXT] = L.EXT_TORQUE
         self._d[L.D_TM_EXT] = motor_torque_nm
         self._d[L.D_FEXT] = 1.0
         self._t = 0.0
@@ -140,35 +152,52 @@ class Plant:
     def command(
         self,
         motor_torque_nm: float | None = None,
+        motor_speed_rpm: float | None = None,
         shift_force: int | None = None,
         target_gear: int | None = None,
     ) -> None:
-        """Set the motor torque, the shift force (+1 engage, 0 off, -1 release), the gear."""
+        """Set what the bench drives; every command holds until the next one.
+
+        motor_torque_nm: torque mode. motor_speed_rpm: speed mode, the motor's PI speed loop
+        (Fig. 5.2 gains) tracks it within the torque limit. shift_force: +1 engage, 0 off,
+        -1 release. target_gear: the gear the next engagement goes into (sleeve in neutral).
+        """
+        if motor_torque_nm is not None and motor_speed_rpm is not None:
+            raise ValueError("give motor_torque_nm or motor_speed_rpm, not both")
         if motor_torque_nm is not None:
             lim = self._p[L.TLIM]
             self._d[L.D_TM_EXT] = max(-lim, min(lim, float(motor_torque_nm)))
-        if shift_force is not None:
-            if shift_force not in (-1, 0, 1):
-                raise ValueError(f"shift_force = {shift_force!r}: must be -1, 0 or +1")
-            if shift_force < 0 and self._d[L.D_LOCK] > 0.0:
-                self._d[L.D_LOCK] = 0.0
-                self._d[L.D_MODE] = L.M_FREE
-            self._d[L.D_FEXT] = float(shift_force)
+            self._d[L.D_EXT] = L.EXT_TORQUE
+        if motor_speed_rpm is not None:
+            if self._d[L.D_EXT] != L.EXT_SPEED:
+                self._d[L.D_INTEG] = 0.0
+            self._d[L.D_WCMD] = float(motor_speed_rpm) * math.pi / 30.0
+            self._d[L.D_EXT] = L.EXT_SPEED
         if target_gear is not None:
             if target_gear not in (1, 2, 3):
                 raise ValueError(f"target_gear = {target_gear!r}: gears are 1, 2, 3")
             if self._d[L.D_MODE] != L.M_NEUTRAL:
                 raise ValueError("target gear can only change with the sleeve in neutral")
             self._d[L.D_GEAR] = target_gear - 1
-            self._d[L.D_KG] = 0.0
-            g = target_gear - 1
-            self._d[L.D_PHI0 + g] = (
-                self._y[L.TH_S] - self._y[L.TH_R + g] - self._p[L.RING_PHASE + g]
-            )
+        if shift_force is not None:
+            if shift_force not in (-1, 0, 1):
+                raise ValueError(f"shift_force = {shift_force!r}: must be -1, 0 or +1")
+            if shift_force < 0 and self._d[L.D_LOCK] > 0.0:
+                self._d[L.D_LOCK] = 0.0
+                self._d[L.D_MODE] = L.M_FREE
+            if shift_force > 0 and self._d[L.D_MODE] == L.M_NEUTRAL:
+                # The same start of engagement as simulate()'s phase IV.
+                begin_engagement(self._y, self._d, self._p, int(self._d[L.D_GEAR]))
+            self._d[L.D_FEXT] = float(shift_force)
 
     def step(self, dt_s: float, rec: np.ndarray | None = None) -> PlantOutputs:
-        """Advance by dt_s (a whole number of integrator steps), optionally recording rows."""
-        n = max(1, round(dt_s / self._p[L.DT]))
+        """Advance by dt_s, a whole number of integrator steps; optionally record rows."""
+        dt = self._p[L.DT]
+        n = round(dt_s / dt)
+        if n < 1 or abs(n * dt - dt_s) > 1e-9 * max(dt_s, dt):
+            raise ValueError(
+                f"dt_s = {dt_s!r}: must be a positive whole number of integrator steps ({dt:g} s)"
+            )
         buf = rec if rec is not None else self._rec
         self._t, _k = run(
             self._y,
@@ -184,7 +213,12 @@ class Plant:
             self._none,
             self._none,
         )
+        check_finite(self._y, self._t)
         return self.outputs()
+
+    def events(self) -> list[Event]:
+        """Stage, lock and nudge events since the plant was made."""
+        return decode_events(self._ev, int(self._cnt[0]))
 
     def outputs(self) -> PlantOutputs:
         """Read the plant's outputs now."""

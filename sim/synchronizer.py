@@ -64,6 +64,7 @@ from sim.layout import (
     NEXP,
     PITCH,
     Q1,
+    RING_PHASE,
     RM,
     RTRAV,
     TAN_BD,
@@ -145,11 +146,13 @@ def sync_torques(y, d, p):
     ts = 0.0
     tr = 0.0
     tg = 0.0
-    fm = p[FA] * p[RM]
+    # The prong is pressed on a chamfer or a tooth head only while the shift force pushes.
+    fa = p[FA] if d[D_FDIR] > 0.0 else 0.0
+    fm = fa * p[RM]
     if mode == M_RCHAM:
         # S1 = side; chamfer kinematics xdot = (w_s - w_r) R_out cot(beta) (ch. 9.2).
         xdot = -side * p[COT_R] * dphi
-        ft = chamfer_force(p[FA], p[CA], xdot, p[MUS], p[TAN_BR], _V_EPS) * p[RM]
+        ft = chamfer_force(fa, p[CA], xdot, p[MUS], p[TAN_BR], _V_EPS) * p[RM]
         ts -= side * ft  # eq. 9.10
         tr += side * ft  # eq. 9.11
     elif mode == M_RHEAD:
@@ -168,7 +171,7 @@ def sync_torques(y, d, p):
     if mode == M_DCHAM:
         # S3 = -side; chamfer kinematics xdot = (w_s - w_g) R_out cot(beta).
         xdot = side * p[COT_D] * du
-        ft = chamfer_force(p[FA], p[CA], xdot, p[MUS2], p[TAN_BD], _V_EPS) * p[RM]
+        ft = chamfer_force(fa, p[CA], xdot, p[MUS2], p[TAN_BD], _V_EPS) * p[RM]
         ts += side * ft  # eq. 9.17
         tg -= side * ft  # eq. 9.19
     elif mode == M_DHEAD:
@@ -190,6 +193,21 @@ def sync_torques(y, d, p):
             ts -= side * t_sg
             tg += side * t_sg
     return ts, tr, tg
+
+
+@inline
+def begin_engagement(y, d, p, g: int) -> None:
+    """Place the prong for an engagement into gear g that starts now (transition z0).
+
+    The prong starts ring_phase_rad[g] from the groove centre, counted positive in the
+    direction it moves relative to the ring. simulate() and the Plant both start here.
+    """
+    sgn = 1.0 if y[W_GIN] * p[IG1 + g] >= y[W_S] else -1.0
+    d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] + sgn * p[RING_PHASE + g]
+    d[D_KG] = 0.0
+    d[D_SIDE] = 0.0
+    d[D_HEADT] = 0.0
+    d[D_MODE] = M_FREE
 
 
 @inline
@@ -266,7 +284,7 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     fdir = d[D_FDIR]
     mode = int(d[D_MODE])
     x = y[X_S]
-    if fdir < 0.0 or (fdir == 0.0 and mode != M_NEUTRAL):
+    if fdir < 0.0:
         mode = M_FREE
         if x <= 0.0:
             x = 0.0
@@ -276,9 +294,11 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
         d[D_MODE] = mode
         _relabel(y, d, p, t, ev, cnt)
         return
-    if fdir == 0.0:
+    if fdir == 0.0 and mode == M_NEUTRAL:
         _relabel(y, d, p, t, ev, cnt)
         return
+    # From here the shift force pushes or is off: either way the teeth stop the prong.
+    fa = p[FA] if fdir > 0.0 else 0.0
     pitch = p[PITCH]
     raw = y[TH_S] - y[TH_R + g] - d[D_PHI0 + g]
     if mode == M_NEUTRAL or mode == M_RHEAD or (mode == M_FREE and x <= p[X1]):
@@ -330,9 +350,9 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
             v = max(v, 0.0)
         elif aphi >= half1:
             x, v, mode = p[X1], 0.0, M_RHEAD
-        elif p[FA] - p[CA] * v <= 0.0:
+        elif fa - p[CA] * v <= 0.0:
             mode = M_FREE  # the chamfer runs away faster than the prong can follow
-            v = p[FA] / p[CA]
+            v = max(v, 0.0) if fa == 0.0 else fa / p[CA]
         else:
             x = p[X1] + two_dl * (half1 - aphi) / p[THR]
     elif mode == M_RHEAD:
@@ -351,9 +371,9 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
             v = max(v, 0.0)
         elif au <= h:
             x, v, mode = p[X2], 0.0, M_DHEAD
-        elif p[FA] - p[CA] * v <= 0.0:
+        elif fa - p[CA] * v <= 0.0:
             mode = M_FREE
-            v = p[FA] / p[CA]
+            v = max(v, 0.0) if fa == 0.0 else fa / p[CA]
         else:
             x = p[X2] + two_dl * (au - h) / p[THD]
     elif mode == M_DHEAD:

@@ -49,7 +49,8 @@ def test_every_unstated_value_is_assumed_with_a_reason() -> None:
         ("synchronizer", "ring_chamfer_deg", 0.0, "(0, 90) deg"),
         ("synchronizer", "k_rg", (2500.0, -1.0, 2500.0), "synchronizer.k_rg"),
         ("numerics", "dt_s", 0.0, "numerics.dt_s"),
-        ("numerics", "dt_s", -1e-5, "(0, 0.001]"),
+        ("numerics", "dt_s", -1e-5, "(0, 5e-05]"),
+        ("numerics", "dt_s", 1e-4, "numerics.dt_s"),
     ],
 )
 def test_invalid_values_name_field_and_range(
