@@ -21,7 +21,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
 )
-console = Console(stderr=True)
+console = Console(stderr=True, soft_wrap=True)
 
 
 class Profile(StrEnum):
@@ -114,12 +114,17 @@ def simulate_cmd(
     half-shaft torque peak at engagement (from lock-up, stage 6, over the next 0.2 s, as the
     thesis's Tables 6.2-6.4 and Fig. 9.7 take them), engaging time (phase IV start to
     stage 6), shifting time (phase I start to phase V end). Each phase's own peak and jerk
-    are listed too.
+    are listed too. With torque restoration on, the engagement peak is taken net of the
+    torque the restoration passes through a rigid driveline; the jerk includes the ramp's.
     """
     if out is not None and out.suffix.lower() not in (".csv", ".npz"):
         _fail(f"--out {out}: the extension must be .csv or .npz")
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
+    for opt, path in (("--out", out), ("--plot", plot)):
+        # Check before the run, so a typo does not cost the simulation.
+        if path is not None and not path.resolve().parent.is_dir():
+            _fail(f"{opt} {path}: the folder {path.resolve().parent} does not exist")
     try:
         params = load_params(params_file)
         params = _apply_options(
@@ -142,14 +147,17 @@ def simulate_cmd(
         typer.echo(json.dumps(summary, indent=2))
     else:
         _print_summary(result)
-    if out is not None:
-        save_channels(result, out)
-        console.print(f"channels written to {out}")
-    if plot is not None:
-        from bench.plots import plot_result
+    try:
+        if out is not None:
+            save_channels(result, out)
+            console.print(f"channels written to {out}")
+        if plot is not None:
+            from bench.plots import plot_result
 
-        plot_result(result, plot, title=f"{from_gear} -> {to_gear} at {motor_rpm:g} rpm")
-        console.print(f"plot written to {plot}")
+            plot_result(result, plot, title=f"{from_gear} -> {to_gear} at {motor_rpm:g} rpm")
+            console.print(f"plot written to {plot}")
+    except OSError as exc:
+        _fail(f"cannot write {exc.filename}: {exc.strerror}")
 
 
 def _apply_options(

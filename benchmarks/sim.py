@@ -6,7 +6,8 @@
    compiled kernel, after warm-up: best of N runs, in ms per simulated second.
 2. The same scenario with scipy.integrate.solve_ivp (RK45, max_step 2e-5) on the same
    right-hand side run as plain Python (a child process with NUMBA_DISABLE_JIT=1); the
-   discrete logic (shift control, axial mode) runs between 1 ms solver segments.
+   discrete logic (shift control, axial mode) runs between solver segments of one 20 us
+   step, as in the kernel, so both integrate the same hybrid model.
 3. The first simulate() call in a fresh process with the numba cache warm.
 
 The last line printed is one JSON object with the figures.
@@ -51,19 +52,22 @@ def f(_t, yy):
     rhs(yy, d, p, d[L.D_TM], a)
     return a.copy()
 
-seg = 1e-3
-t = 0.0
+seg = p[L.DT]  # the discrete logic at every 20 us step boundary, as in the kernel
 nfev = 0
+n_seg = round(t_end / seg)
 t0 = time.perf_counter()
-while t < t_end - 1e-12:
+for i in range(n_seg):
+    t = i * seg
     shift_control(y, d, p, t, to, ts, ev, cnt)
     sol = solve_ivp(f, (t, t + seg), y, method="RK45", max_step=2e-5, rtol=1e-6, atol=1e-9)
     nfev += sol.nfev
     y[:] = sol.y[:, -1]
-    t += seg
+    t = (i + 1) * seg
     update_axial(y, d, p, t, ev, cnt)
 wall = time.perf_counter() - t0
-print(json.dumps({"wall_s": wall, "sim_s": t, "nfev": nfev, "locked": bool(d[L.D_LOCK] > 0)}))
+logged = ev[: int(cnt[0])]
+stages = sorted({int(round(v)) // 10 for v in logged[logged[:, 1] == L.EV_STAGE, 2]})
+print(json.dumps({"wall_s": wall, "sim_s": t, "nfev": nfev, "stages": stages}))
 """.replace("SCENARIO_EXPR", SCENARIO)
 
 FIRST_CALL = f"""
@@ -118,7 +122,7 @@ def main() -> None:
     ratio = base_ms_per_sim_s / ms_per_sim_s
     print(
         f"solve_ivp RK45 (max_step 2e-5), plain-Python RHS: {base['wall_s']:.1f} s for "
-        f"{base['sim_s']:.3f} s simulated ({base['nfev']} RHS calls)"
+        f"{base['sim_s']:.3f} s simulated ({base['nfev']} RHS calls, stages {base['stages']})"
     )
     print(
         f"  {base_ms_per_sim_s:.0f} ms per simulated second; compiled kernel is {ratio:.0f}x faster"

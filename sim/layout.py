@@ -24,18 +24,17 @@ _P_NAMES = (
     "FR CD AF RHO GRAV SIN_INC VEPS PITCH FA CA X1 X2 XMAX KRG1 KRG2 KRG3 CRG KSR KSG CSR CSG "
     "NEXP Q1 MUS MUS2 MUSG RM ROUT TAN_BR TAN_BD DL THR THD CR CLR THC RTRAV TH_RG0 TQ1 "
     "T_DEM TQ_PH SP_PH DW_THR TLIM KP KI NUDGE_T NUDGE_AFTER LOCK_TOL PROFILE RESTORE DT "
-    "POST_WIN RING_PHASE RING_PHASE_2 RING_PHASE_3 "
+    "RING_PHASE RING_PHASE_2 RING_PHASE_3 "
     "IJ_M IJ_DOUT IJ_H IJ_V IJ_S IJ_GIN IJ_R IM_S IG1 IG2 IG3 COT_R COT_D "
     "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1 NUDGE_W"
 ).split()
-P_INDEX = {name: i for i, name in enumerate(_P_NAMES)}
 NP = len(_P_NAMES)
 (
     J_M, J_DOUT, J_H, J_V, J_S, J_GIN, J_R, M_V, M_S, G1, G2, G3, GD, RW, K1, K2, K3, K4,
     C1, C2, C3, C4, CM, CT, FR, CD, AF, RHO, GRAV, SIN_INC, VEPS, PITCH, FA, CA, X1, X2, XMAX,
     KRG1, KRG2, KRG3, CRG, KSR, KSG, CSR, CSG, NEXP, Q1, MUS, MUS2, MUSG, RM, ROUT, TAN_BR,
     TAN_BD, DL, THR, THD, CR, CLR, THC, RTRAV, TH_RG0, TQ1, T_DEM, TQ_PH, SP_PH, DW_THR, TLIM,
-    KP, KI, NUDGE_T, NUDGE_AFTER, LOCK_TOL, PROFILE, RESTORE, DT, POST_WIN,
+    KP, KI, NUDGE_T, NUDGE_AFTER, LOCK_TOL, PROFILE, RESTORE, DT,
     RING_PHASE, _RING_PHASE_2, _RING_PHASE_3,
     IJ_M, IJ_DOUT, IJ_H, IJ_V, IJ_S, IJ_GIN, IJ_R, IM_S, IG1, IG2, IG3, COT_R, COT_D,
     IJ_LOCK1, IJ_LOCK2, IJ_LOCK3, TPRE1, TPRE2, TPRE3, ITQ1, NUDGE_W,
@@ -82,11 +81,10 @@ CHANNELS: tuple[tuple[str, str], ...] = (
     ("v_vehicle", "m/s"),
     ("ring_deflection", "rad"),
 )
-CH_INDEX = {name: i for i, (name, _) in enumerate(CHANNELS)}
 NCH = len(CHANNELS)
 
 # Event codes.
-EV_STAGE, EV_PHASE, EV_LOCK, EV_NUDGE, EV_FAIL = 1, 2, 3, 4, 5
+EV_STAGE, EV_PHASE, EV_LOCK, EV_NUDGE = 1, 2, 3, 4
 
 
 def pack(params: Params) -> np.ndarray:
@@ -127,7 +125,7 @@ def pack(params: Params) -> np.ndarray:
     p[NUDGE_T], p[NUDGE_AFTER] = ct.nudge_torque_nm, ct.nudge_after_s
     p[NUDGE_W] = ct.nudge_speed_rpm * math.pi / 30.0
     p[LOCK_TOL] = ct.lock_speed_tol_rad_s
-    p[DT], p[POST_WIN] = nu.dt_s, nu.post_lock_window_s
+    p[DT] = nu.dt_s
     # Reciprocals, so the hot loop multiplies instead of dividing.
     for inv, j in (
         (IJ_M, J_M),

@@ -187,6 +187,29 @@ class Synchronizer(_Validated):
                 f"chamfer width 2 theta' = {2 * self.ring_chamfer_rad:.4f} rad so that "
                 "theta_clr = theta_1 - 2 theta' > 0"
             )
+        if not isinstance(self.n_prongs, int) or isinstance(self.n_prongs, bool):
+            raise ParameterError(
+                f"synchronizer.n_prongs = {self.n_prongs!r}: must be a whole number in [1, 64]"
+            )
+        for name, beta, mu in (
+            ("ring_chamfer_deg", self.ring_chamfer_deg, self.mu_s),
+            ("dog_chamfer_deg", self.dog_chamfer_deg, self.mu_s2),
+        ):
+            lo, hi = math.degrees(math.atan(mu)), math.degrees(math.atan(1.0 / mu)) if mu else 90.0
+            if not lo < beta < hi:
+                # App. B, eq. 10.3: outside this range a chamfer would pull the prong in or
+                # lock it by friction (self-locking wedge).
+                raise ParameterError(
+                    f"synchronizer.{name} = {beta}: with friction {mu} it must be in "
+                    f"({lo:.2f}, {hi:.2f}) deg, or the chamfer self-locks (App. B)"
+                )
+        if self.ring_travel_rad < self.tip_offset_rad + self.dog_chamfer_rad:
+            raise ParameterError(
+                f"synchronizer: the ring travel limit theta_1/2 + theta_gap = "
+                f"{self.ring_travel_rad:.4f} rad is below theta_c + theta'_g = "
+                f"{self.tip_offset_rad + self.dog_chamfer_rad:.4f} rad: the prong could never "
+                "reach the dog-gear groove"
+            )
         if self.ring_tooth_rad >= self.pitch_rad:
             raise ParameterError(
                 f"synchronizer.ring_tooth_rad = {self.ring_tooth_rad}: must be below the tooth "
@@ -345,6 +368,10 @@ def load_params(path: str | Path | None = None, base: Params | None = None) -> P
         raise ParameterError(f"{p}: parameter file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ParameterError(f"{p}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ParameterError(f"{p}: not a text (UTF-8) file") from None
+    except OSError as exc:
+        raise ParameterError(f"{p}: cannot read: {exc.strerror or exc}") from None
     return _apply(params, data, str(p))
 
 

@@ -141,7 +141,6 @@ def engaged_state(
     # Prong against the ring flank and against the driving (near) flank of the dog
     # groove it slid into; the ring stays deflected by theta_c + theta'_g, never past its
     # travel stop (docs/model.md, "engaged geometry").
-    p[L.CR] + p[L.THC]
     delta = min(p[L.THC] + p[L.THD], p[L.RTRAV])
     u = p[L.CR] + delta
     theta_g = y[L.TH_S] - u

@@ -63,3 +63,25 @@ def test_simulate_rejects_bad_input(tmp_path: Path) -> None:
     bad.write_text("[powertrain]\nj_m = -1\n")
     res = runner.invoke(app, ["simulate", "--params", str(bad)])
     assert res.exit_code == 2 and "powertrain.j_m" in res.output
+
+
+def test_every_model_option_reaches_the_model() -> None:
+    base = json.loads(runner.invoke(app, ["simulate", "--json"]).stdout)
+    for opts in (
+        ["--dspeed-rpm", "20"],
+        ["--chamfer-deg", "45"],
+        ["--motor-inertia", "0.08"],
+        ["--demand-torque-nm", "60"],
+        ["--torque-phase-s", "0.3"],
+        ["--profile", "bump"],
+    ):
+        res = runner.invoke(app, ["simulate", "--json", *opts])
+        assert res.exit_code == 0, (opts, res.output)
+        assert json.loads(res.stdout) != base, opts
+
+
+def test_output_folder_is_checked_before_the_run(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["simulate", "--out", str(tmp_path / "nope" / "c.csv")])
+    assert res.exit_code == 2 and "does not exist" in res.output
+    res = runner.invoke(app, ["simulate", "--params", str(tmp_path)])
+    assert res.exit_code == 2 and "cannot read" in res.output

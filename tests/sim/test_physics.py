@@ -72,10 +72,14 @@ def test_steady_state_halfshaft_torque_is_motor_torque_times_ratios_less_losses(
     assert out.motor_rad_s == pytest.approx(w_m, rel=1e-3)
 
 
-@pytest.mark.parametrize(("gears", "k_rg"), [((2, 1), 2500.0), ((1, 2), 1500.0)])
+@pytest.mark.parametrize(
+    ("gears", "k_rg"),
+    [(g, k) for g in ((2, 1), (1, 2), (2, 3)) for k in (1500.0, 2000.0, 2500.0, 3000.0, 3500.0)],
+)
 def test_halving_the_step_changes_peak_below_1pct_and_time_below_1ms(
     gears: tuple[int, int], k_rg: float
 ) -> None:
+    # The Table 9.3 cases: 1500 rpm, 10 rpm, torque zero after engagement.
     res = []
     for dt in (2e-5, 1e-5):
         params = Params().replace(synchronizer={"k_rg": [k_rg] * 3}, numerics={"dt_s": dt})
@@ -84,3 +88,21 @@ def test_halving_the_step_changes_peak_below_1pct_and_time_below_1ms(
         res.append(r.shifts[0])
     assert abs(res[0].torque_peak_nm - res[1].torque_peak_nm) < 0.01 * res[1].torque_peak_nm
     assert abs(res[0].engaging_time_s - res[1].engaging_time_s) < 1e-3
+
+
+def test_released_driveline_in_neutral_only_loses_energy() -> None:
+    params = Params().replace(
+        road={"f_r": 0.0, "c_d": 0.0}, synchronizer={"precompression_rad": 0.0}
+    )
+    plant = Plant(params, gear=1, motor_rpm=1500.0, motor_torque_nm=0.0)
+    plant.command(shift_force=-1)
+    while plant.outputs().sleeve_travel_m > 0.0:
+        plant.step(1e-3)
+    plant.command(shift_force=0)
+    # In neutral: the ring springs back and rings, nothing touches, dampers only.
+    e = [_energy(plant)]
+    for _ in range(300):
+        plant.step(1e-3)
+        e.append(_energy(plant))
+    d = np.diff(np.array(e))
+    assert np.all(d <= 1e-9 * e[0]), np.max(d)

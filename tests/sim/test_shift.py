@@ -62,15 +62,19 @@ def test_multi_shift_1_2_3_2_1() -> None:
     assert starts == sorted(starts)
 
 
-def test_bump_profile_starts_at_t_and_ends_at_zero() -> None:
-    r = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, profile="bump"))
+@pytest.mark.parametrize("profile", ["step", "bump"])
+def test_torque_reduction_follows_eq_5_1_or_9_27(profile: str) -> None:
+    r = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, profile=profile))
     s = r.shifts[0]
-    tm, t = r["t_motor"], r.t
-    i0 = int(np.searchsorted(t, s.start_s)) + 1
-    assert tm[i0] == pytest.approx(80.0, rel=0.01)
-    ph2 = s.phases[1]
-    assert ph2.name == "II"
-    assert abs(tm[int(np.searchsorted(t, ph2.start_s))]) < 1e-6
+    t0, tq1, big_t = s.start_s, 0.25, 80.0
+    m = (r.t > t0) & (r.t < t0 + tq1)
+    x = (r.t[m] - t0) / tq1
+    if profile == "bump":
+        expected = np.e * big_t * np.exp(-1.0 / (1.0 - x**2))  # A = e T
+    else:
+        expected = big_t * (1.0 - x**2 * (3.0 - 2.0 * x))
+    # The controller sets the torque at the start of each 20 us step: a step's lag.
+    assert np.max(np.abs(r["t_motor"][m] - expected)) < 0.05
     assert s.engaged
 
 
@@ -137,3 +141,43 @@ def test_plant_rejects_bad_commands() -> None:
         plant.command(target_gear=3)
     with pytest.raises(ValueError, match="gears are 1, 2, 3"):
         Plant(Params(), gear=4)
+
+
+def test_plant_speed_mode_tracks_the_command() -> None:
+    plant = Plant(Params(), gear=1, motor_rpm=1500.0)
+    plant.command(motor_torque_nm=0.0, shift_force=-1)
+    while plant.outputs().sleeve_travel_m > 0.0:
+        plant.step(1e-3)
+    plant.command(motor_speed_rpm=1200.0)
+    for _ in range(500):
+        out = plant.step(1e-3)
+    assert out.motor_rad_s * 30 / np.pi == pytest.approx(1200.0, abs=2.0)
+
+
+def test_plant_with_the_force_off_keeps_the_sleeve_behind_the_teeth() -> None:
+    plant = Plant(Params(), gear=1, motor_rpm=1500.0)
+    plant.command(motor_torque_nm=0.0, shift_force=-1)
+    while plant.outputs().sleeve_travel_m > 0.0:
+        plant.step(1e-3)
+    plant.command(target_gear=2, motor_speed_rpm=1500.0 * 1.48 / 2.08)
+    plant.step(0.2)
+    plant.command(shift_force=1)
+    plant.step(0.012)
+    plant.command(shift_force=0)  # valve off while the sleeve moves
+    xs = [plant.step(1e-3).sleeve_travel_m for _ in range(300)]
+    assert max(xs) <= Params().synchronizer.x_max
+    assert xs[-1] == pytest.approx(xs[-2], abs=1e-7)  # damped to rest
+    plant.command(shift_force=1)
+    for _ in range(1000):
+        if plant.step(1e-3).locked:
+            break
+    assert plant.outputs().locked
+    assert [e.kind for e in plant.events()].count("lock") == 1
+
+
+def test_plant_step_must_be_whole_integrator_steps() -> None:
+    plant = Plant(Params(), gear=1)
+    with pytest.raises(ValueError, match="whole number"):
+        plant.step(1e-5)
+    with pytest.raises(ValueError, match="whole number"):
+        plant.step(-1e-3)

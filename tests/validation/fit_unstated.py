@@ -9,7 +9,8 @@ The first form searches the geometry; --phases then scans each gear's prong alig
 Random (Latin hypercube) search, since the objective is not smooth: where a prong lands
 decides its path through Table 9.1, and a small change in a value can switch the path.
 Objective: mean over the 17 rows of log(peak_model / peak_thesis)^2 +
-log(t_model / t_thesis)^2, a row that does not engage counting as a factor e^2 off.
+log(t_model / t_thesis)^2, a row that does not engage counting as a factor e^2 off, plus
+0.25 for every ordering of tables.ORDERINGS the model breaks.
 Prints the best points and writes them to the JSON file given with --out.
 """
 
@@ -24,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import qmc
 
-from sim import ParameterError, Params
-from tests.validation.tables import ROWS, run_row
+from sim import ParameterError, Params, Scenario, simulate
+from tests.validation.tables import ORDERINGS, run_all, run_row
 
 
 @dataclass(frozen=True)
@@ -45,11 +46,13 @@ class Factor:
 
 
 FACTORS = (
-    Factor("tip_offset_rad", 1e-4, 1e-2, log=True),
+    Factor("tip_offset_rad", 1e-5, 1e-2, log=True),
+    # Below about 0.01 mm a chamfer is crossed in a few 20 us steps and the result
+    # depends on the step (the step-halving test fails): that is the lower bound.
     Factor("chamfer_axial_m", 1e-5, 1e-3, log=True),
     Factor("ring_tooth_rad", 0.05, 0.5),
     Factor("ring_phase_frac", -1.0, 1.0),  # of the groove half-clearance, all gears
-    Factor("precompression_rad", 1e-4, 1e-2, log=True),
+    Factor("precompression_rad", 1e-5, 1e-2, log=True),
 )
 
 
@@ -70,43 +73,68 @@ def objective(values: dict[str, float]) -> float:
         params = params_for(values)
     except ParameterError:
         return math.inf
-    return row_error(ROWS, params)
+    results = run_all(params)
+    return _error(results) + 0.25 * sum(not o.holds(results) for o in ORDERINGS)
 
 
-def row_error(rows: list, params: Params) -> float:  # type: ignore[type-arg]
-    """Mean squared log error of torque peak and engaging time over rows."""
+def _error(results: dict) -> float:  # type: ignore[type-arg]
     err = 0.0
-    for row in rows:
-        m = run_row(row, params)
+    for row, m in results.items():
         if not m.engaged:
             err += 2.0
             continue
         err += math.log(m.torque_peak_nm / row.peak) ** 2
         err += math.log(m.engaging_time_s / row.time_s) ** 2
-    return err / len(rows)
+    return err / len(results)
+
+
+def _checks(params: Params, results: dict) -> list[bool]:  # type: ignore[type-arg]
+    """The issue's other checks on these values: step halving in every Table 9.3 row, and
+    the Fig. 9.5 upshift's shifting time near 0.85 s (the tests assert the same)."""
+    fine = params.replace(numerics={"dt_s": 0.5 * params.numerics.dt_s})
+    oks = []
+    for row, m in results.items():
+        if row.table != "9.3":
+            continue
+        h = run_row(row, fine)
+        oks.append(
+            m.engaged
+            and h.engaged
+            and abs(m.torque_peak_nm - h.torque_peak_nm) < 0.01 * h.torque_peak_nm
+            and abs(m.engaging_time_s - h.engaging_time_s) < 1e-3
+        )
+    fig_9_5 = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, params=params)).shifts[0]
+    oks.append(fig_9_5.engaged and abs(fig_9_5.shift_time_s - 0.85) <= 0.1)
+    return oks
 
 
 def scan_phases(n: int = 41) -> list[float]:
-    """Best alignment per gear, as a fraction of theta_clr / 2 (the gears are separable)."""
+    """Best alignment per gear by one pass of coordinate search over the full objective.
+
+    Each gear's value moves over n fractions of theta_clr / 2 with the others held; a ring
+    is only met by shifts into its own gear, but the orderings compare gears, so every
+    step scores all rows. The score adds 0.25 for each check of _checks that fails, so the
+    alignment chosen also keeps the step-size convergence and the Fig. 9.5 shifting time.
+    """
     base = Params()
     half = 0.5 * base.synchronizer.clearance_rad
-    best = []
+    phases = list(base.synchronizer.ring_phase_rad)
     for gear in (1, 2, 3):
-        rows = [r for r in ROWS if r.gears[1] == gear]
         scores = []
         for frac in np.linspace(-1.0, 1.0, n):
-            phases = list(base.synchronizer.ring_phase_rad)
-            phases[gear - 1] = float(frac) * half
-            scores.append(
-                (
-                    row_error(rows, base.replace(synchronizer={"ring_phase_rad": phases})),
-                    float(frac),
-                )
-            )
+            trial = list(phases)
+            trial[gear - 1] = float(frac) * half
+            params = base.replace(synchronizer={"ring_phase_rad": trial})
+            results = run_all(params)
+            score = _error(results) + 0.25 * sum(not o.holds(results) for o in ORDERINGS)
+            score += 0.25 * sum(not ok for ok in _checks(params, results))
+            scores.append((score, float(frac)))
         err, frac = min(scores)
-        print(f"gear {gear}: best fraction {frac:+.2f} ({frac * half:+.4f} rad), error {err:.4f}")
-        best.append(frac * half)
-    return best
+        print(
+            f"gear {gear}: best fraction {frac:+.2f} ({frac * half:+.4f} rad), objective {err:.4f}"
+        )
+        phases[gear - 1] = frac * half
+    return phases
 
 
 def _eval(u: np.ndarray) -> tuple[float, dict[str, float]]:

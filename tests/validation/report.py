@@ -10,7 +10,7 @@ import platform
 from pathlib import Path
 
 from sim.assumed import ASSUMED
-from tests.validation.tables import PEAK_TOL, ROWS, TIME_TOL, run_row, within
+from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, run_all, within
 
 
 def _pct(model: float, thesis: float) -> str:
@@ -39,8 +39,9 @@ def build() -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     n_ok = n_peak = n_time = 0
+    results = run_all()
     for row in ROWS:
-        m = run_row(row)
+        m = results[row]
         n_peak += m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL)
         n_time += m.engaged and within(m.engaging_time_s, row.time_s, TIME_TOL)
         ok = (
@@ -59,6 +60,12 @@ def build() -> str:
         "",
         f"{n_ok} of {len(ROWS)} rows within both tolerances; torque peak within "
         f"{PEAK_TOL:.0%} in {n_peak}, engaging time within {TIME_TOL:.0%} in {n_time}.",
+        "",
+        "## Orderings the thesis reports",
+        "",
+        "| ordering | model |",
+        "|---|---|",
+        *[f"| {o.name} | {'holds' if o.holds(results) else 'does not hold'} |" for o in ORDERINGS],
         "",
         "## Assumed values used",
         "",

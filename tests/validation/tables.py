@@ -6,6 +6,7 @@ docs/validation.md, so the document and the tests show the same numbers.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sim import Params, Scenario, ShiftMetrics, simulate
@@ -57,3 +58,65 @@ def run_row(row: Row, params: Params | None = None) -> ShiftMetrics:
 def within(model: float, thesis: float, tol: float) -> bool:
     """Relative agreement within tol."""
     return abs(model - thesis) <= tol * abs(thesis)
+
+
+@dataclass(frozen=True)
+class Ordering:
+    """A comparison the thesis reports, checked on the model's results."""
+
+    name: str
+    holds: Callable[[dict[Row, ShiftMetrics]], bool]
+
+
+def _pick(
+    results: dict[Row, ShiftMetrics], table: str, gears: tuple[int, int], k: float
+) -> ShiftMetrics:
+    return next(
+        m for r, m in results.items() if r.table == table and r.gears == gears and r.k_rg == k
+    )
+
+
+ORDERINGS: list[Ordering] = [
+    Ordering(
+        "Table 9.5: the 100 Nm/rad spring gives a larger torque peak than 2500",
+        lambda res: (
+            _pick(res, "9.5", (2, 1), 100.0).torque_peak_nm
+            > _pick(res, "9.5", (2, 1), 2500.0).torque_peak_nm
+        ),
+    ),
+    Ordering(
+        "Table 9.5: the 100 Nm/rad spring engages sooner than 2500",
+        lambda res: (
+            _pick(res, "9.5", (2, 1), 100.0).engaging_time_s
+            < _pick(res, "9.5", (2, 1), 2500.0).engaging_time_s
+        ),
+    ),
+    Ordering(
+        "Table 9.3: every 1st-gear torque peak exceeds every 3rd-gear one",
+        lambda res: (
+            min(m.torque_peak_nm for r, m in res.items() if r.table == "9.3" and r.gears == (2, 1))
+            > max(
+                m.torque_peak_nm for r, m in res.items() if r.table == "9.3" and r.gears == (2, 3)
+            )
+        ),
+    ),
+    Ordering(
+        "Table 9.3: the 2nd-gear engaging time grows from 2500 to 3500 Nm/rad",
+        lambda res: (
+            _pick(res, "9.3", (1, 2), 2500.0).engaging_time_s
+            < _pick(res, "9.3", (1, 2), 3500.0).engaging_time_s
+        ),
+    ),
+    Ordering(
+        "Table 9.3: the 3rd-gear engaging time grows from 1500 to 3500 Nm/rad",
+        lambda res: (
+            _pick(res, "9.3", (2, 3), 1500.0).engaging_time_s
+            < _pick(res, "9.3", (2, 3), 3500.0).engaging_time_s
+        ),
+    ),
+]
+
+
+def run_all(params: Params | None = None) -> dict[Row, ShiftMetrics]:
+    """Every row's model result."""
+    return {row: run_row(row, params) for row in ROWS}

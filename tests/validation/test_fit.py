@@ -1,6 +1,6 @@
 """The documented fit reproduces: the per-gear prong alignments in force are the scan's best.
 
-Slow (about 10 s here, 123 simulations): run with ``pytest -m slow``.
+Slow (about 70 s here): run with ``pytest -m slow``.
 """
 
 from __future__ import annotations

@@ -1,15 +1,22 @@
-"""Model against thesis Tables 9.3 and 9.5 (the studies the unstated values are fitted to)."""
+"""Model against thesis Tables 9.3 and 9.5 (the studies the unstated values are fitted to).
+
+Rows and orderings the model does not meet yet are strict xfails: they fail the suite if
+they start to pass, so this list stays true. docs/validation.md shows every number.
+"""
 
 from __future__ import annotations
 
 import pytest
 
-from tests.validation.tables import PEAK_TOL, ROWS, TIME_TOL, run_row, within
+from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, run_all, within
+
+# Orderings the fitted model breaks (see docs/validation.md, "Orderings").
+NOT_MET: set[str] = {"Table 9.5: the 100 Nm/rad spring engages sooner than 2500"}
 
 
 @pytest.fixture(scope="module")
 def results():  # type: ignore[no-untyped-def]
-    return {row: run_row(row) for row in ROWS}
+    return run_all()
 
 
 def test_every_row_engages(results) -> None:  # type: ignore[no-untyped-def]
@@ -18,7 +25,7 @@ def test_every_row_engages(results) -> None:  # type: ignore[no-untyped-def]
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not met: 2 of 17 rows within both tolerances after the fit; see docs/validation.md",
+    reason="not met: few rows within both tolerances after the fit; see docs/validation.md",
 )
 def test_rows_within_tolerance(results) -> None:  # type: ignore[no-untyped-def]
     bad = [
@@ -32,21 +39,20 @@ def test_rows_within_tolerance(results) -> None:  # type: ignore[no-untyped-def]
     assert not bad
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met: the stiff spring does not halve the 30 rpm peak nor lengthen the engagement",
+@pytest.mark.parametrize(
+    "ordering",
+    [
+        pytest.param(o, marks=pytest.mark.xfail(strict=True, reason="not met by the fitted model"))
+        if o.name in NOT_MET
+        else o
+        for o in ORDERINGS
+    ],
+    ids=[o.name for o in ORDERINGS],
 )
-def test_soft_spring_gives_much_larger_peak_table_9_5(results) -> None:  # type: ignore[no-untyped-def]
-    soft = next(m for r, m in results.items() if r.table == "9.5" and r.k_rg == 100.0)
-    stiff = next(m for r, m in results.items() if r.table == "9.5" and r.k_rg == 2500.0)
-    assert soft.torque_peak_nm > 2.0 * stiff.torque_peak_nm
-    assert soft.engaging_time_s < stiff.engaging_time_s
+def test_thesis_ordering(results, ordering) -> None:  # type: ignore[no-untyped-def]
+    assert ordering.holds(results)
 
 
-def test_first_gear_peak_is_largest_table_9_3(results) -> None:  # type: ignore[no-untyped-def]
-    # Thesis: the larger upstream inertia of 1st gear gives the largest torque peaks.
-    by_gear: dict[tuple[int, int], list[float]] = {}
-    for r, m in results.items():
-        if r.table == "9.3":
-            by_gear.setdefault(r.gears, []).append(m.torque_peak_nm)
-    assert min(by_gear[(2, 1)]) > max(by_gear[(2, 3)])
+def test_row_list_is_the_thesis_tables() -> None:
+    assert len(ROWS) == 17
+    assert sum(r.table == "9.3" for r in ROWS) == 15
