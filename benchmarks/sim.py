@@ -108,9 +108,7 @@ def main() -> None:
         f"machine: {platform.machine()} {os.cpu_count()} cores, python {platform.python_version()}"
     )
     print(f"compiled kernel: 1->2 upshift, {sim_s:.3f} s simulated at dt = 20 us")
-    print(
-        f"  best of {len(times)}: {best * 1e3:.2f} ms = {ms_per_sim_s:.2f} ms per simulated s"
-    )
+    print(f"  best of {len(times)}: {best * 1e3:.2f} ms = {ms_per_sim_s:.2f} ms per simulated s")
     print(f"  real-time factor: {sim_s / best:.0f}x faster than real time")
 
     first = float(_child(FIRST_CALL))

@@ -35,7 +35,7 @@ def cache_dir() -> Path:
     return base / f"numba-{source_hash()}"
 
 
-config.CACHE_DIR = str(cache_dir())
+config.CACHE_DIR = str(cache_dir())  # type: ignore[attr-defined]
 
 # error_model="numpy": a division by zero gives inf/nan instead of a Python exception
 # check on every division, which would cost more than the arithmetic in the hot loop.

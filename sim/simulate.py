@@ -59,8 +59,8 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     every = _record_every(p, scenario.params.numerics.sample_period_s)
     t_max = scenario.duration_s
     n_rows = int(t_max / (dt * every)) + 2
-    rec = np.zeros((n_rows, L.NCH))
-    ev = np.zeros((_EVENT_CAPACITY, 3))
+    rec = np.empty((n_rows, L.NCH))  # only rows [:k] are read
+    ev = np.empty((_EVENT_CAPACITY, 3))  # only rows [:cnt] are read
     cnt = np.zeros(1, dtype=np.int64)
     t = 0.0
     k = 0
