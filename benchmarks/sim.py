@@ -97,7 +97,7 @@ def main() -> None:
     scenario = eval(SCENARIO)
     simulate(scenario)  # warm-up: compile or load the cache
     times = []
-    for _ in range(3 if quick else 10):
+    for _ in range(10 if quick else 30):
         t0 = time.perf_counter()
         res = simulate(scenario)
         times.append(time.perf_counter() - t0)

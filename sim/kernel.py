@@ -7,8 +7,6 @@ axial mode, stage labels) runs at step boundaries, never inside the right-hand s
 
 from __future__ import annotations
 
-import numpy as np
-
 from sim import powertrain as pt
 from sim.control import pi_torque, shift_control
 from sim.jit import inline, kernel
@@ -46,7 +44,6 @@ from sim.layout import (
     M_FREE,
     NCH,
     NPOS,
-    NX,
     RW,
     TH_GIN,
     TH_R,
@@ -54,7 +51,6 @@ from sim.layout import (
     V_S,
     W_DOUT,
     W_GIN,
-    W_H,
     W_M,
     W_R,
     W_S,
@@ -65,8 +61,12 @@ from sim.synchronizer import ring_spring, sync_torques, update_axial
 
 
 @inline
-def rhs(y, d, p, tm: float, a) -> None:
-    """Accelerations of all degrees of freedom into a[NPOS:]; a[:NPOS] gets the rates."""
+def accelerations(y, d, p, tm: float):
+    """Accelerations of the ten degrees of freedom, as a tuple.
+
+    Every state read comes before any write: returning a tuple instead of filling an
+    array lets the compiler keep the state in registers.
+    """
     t_gin = pt.t_input(y, p)
     t_sl = pt.t_output(y, p)
     t_half = pt.t_halfshaft(y, p)
@@ -76,37 +76,47 @@ def rhs(y, d, p, tm: float, a) -> None:
     s0 = ring_spring(y, p, 0)
     s1 = ring_spring(y, p, 1)
     s2 = ring_spring(y, p, 2)
-    a[W_M] = (tm - t_gin - p[CM] * y[W_M]) * p[IJ_M]  # eq. 4.1
-    a[W_DOUT] = (p[GD] * t_sl - t_half - p[CT] * y[W_DOUT]) * p[IJ_DOUT]  # eq. 4.2
-    a[W_H] = (t_half - t_hv) * p[IJ_H]  # eq. 4.3
-    a[W_V] = (t_hv - t_load) * p[IJ_V]  # eq. 4.4
+    ts, tr, tg = sync_torques(y, d, p)  # zero when locked or short of the ring
+    a_m = (tm - t_gin - p[CM] * y[W_M]) * p[IJ_M]  # eq. 4.1
+    a_dout = (p[GD] * t_sl - t_half - p[CT] * y[W_DOUT]) * p[IJ_DOUT]  # eq. 4.2
+    a_h = (t_half - t_hv) * p[IJ_H]  # eq. 4.3
+    a_v = (t_hv - t_load) * p[IJ_V]  # eq. 4.4
     reflected = s0 * p[IG1] + s1 * p[IG1 + 1] + s2 * p[IG1 + 2]  # ring springs on the dog gears
-    a[W_R] = -s0 * p[IJ_R]  # eqs. 9.2 / 4.33 for every ring not in contact
-    a[W_R + 1] = -s1 * p[IJ_R]
-    a[W_R + 2] = -s2 * p[IJ_R]
+    # eqs. 9.2 / 4.33 for every ring, plus the prong's contact on the target ring.
+    a_r0 = (-s0 + (tr if g == 0 else 0.0)) * p[IJ_R]
+    a_r1 = (-s1 + (tr if g == 1 else 0.0)) * p[IJ_R]
+    a_r2 = (-s2 + (tr if g == 2 else 0.0)) * p[IJ_R]
     if g >= 0 and d[D_LOCK] > 0.0:
         ig = p[IG1 + g]
         s_g = s0 if g == 0 else (s1 if g == 1 else s2)
         # Stage 6, eq. 9.25: the target ring's spring is internal to the locked body.
-        num = t_gin - (t_sl + s_g) * ig + reflected
-        acc = num * p[IJ_LOCK1 + g]
-        a[W_GIN] = acc
-        a[W_S] = acc * ig
-        a[W_R + g] = acc * ig
+        a_gin = (t_gin - (t_sl + s_g) * ig + reflected) * p[IJ_LOCK1 + g]
+        a_s = a_gin * ig
+        if g == 0:
+            a_r0 = a_s
+        elif g == 1:
+            a_r1 = a_s
+        else:
+            a_r2 = a_s
     else:
-        ts, tr, tg = sync_torques(y, d, p)
         ig = p[IG1 + g] if g >= 0 else 1.0
-        a[W_GIN] = (t_gin + reflected + tg * ig) * p[IJ_GIN]  # eqs. 9.3, 9.12, 9.15, 9.19, 9.22
-        a[W_S] = (-t_sl + ts) * p[IJ_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20
-        if g >= 0:
-            a[W_R + g] += tr * p[IJ_R]  # eqs. 9.11, 9.14, 9.18, 9.21
+        a_gin = (t_gin + reflected + tg * ig) * p[IJ_GIN]  # eqs. 9.3, 9.12, 9.15, 9.19, 9.22
+        a_s = (-t_sl + ts) * p[IJ_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20; 9.11, 9.14 above
     if int(d[D_MODE]) == M_FREE:
         # eqs. 9.4, 9.16, 9.23; with the force off the damping still acts.
-        a[V_S] = (d[D_FDIR] * p[FA] - p[CA] * y[V_S]) * p[IM_S]
+        a_x = (d[D_FDIR] * p[FA] - p[CA] * y[V_S]) * p[IM_S]
     else:
-        a[V_S] = 0.0
+        a_x = 0.0
+    return a_m, a_gin, a_s, a_dout, a_h, a_v, a_r0, a_r1, a_r2, a_x
+
+
+@inline
+def rhs(y, d, p, tm: float, a) -> None:
+    """Fill a with the state derivative: rates into a[:NPOS], accelerations into a[NPOS:]."""
+    acc = accelerations(y, d, p, tm)
     for j in range(NPOS):
         a[j] = y[NPOS + j]
+        a[NPOS + j] = acc[j]
 
 
 @inline
@@ -139,7 +149,6 @@ def run(
     y, d, p, t: float, n_steps: int, rec_every: int, rec, k_rec: int, ev, cnt, shift_to, shift_t
 ):
     """Integrate n_steps fixed steps from time t; return (t, rows recorded so far)."""
-    a = np.zeros(NX)
     dt = p[DT]
     ext = d[D_EXT] > 0.0
     speed_mode = d[D_EXT] == EXT_SPEED
@@ -156,11 +165,11 @@ def run(
             d[D_FDIR] = d[D_FEXT]
         else:
             shift_control(y, d, p, t, shift_to, shift_t, ev, cnt)
-        rhs(y, d, p, d[D_TM], a)
-        for j in range(NPOS, NX):
-            y[j] += dt * a[j]
+        acc = accelerations(y, d, p, d[D_TM])
         for j in range(NPOS):
-            y[j] += dt * y[NPOS + j]
+            y[NPOS + j] += dt * acc[j]  # rates first (semi-implicit Euler) ...
+        for j in range(NPOS):
+            y[j] += dt * y[NPOS + j]  # ... then positions from the new rates
         t = t0 + (i + 1) * dt  # no drift from summing dt
         update_axial(y, d, p, t, ev, cnt)
         since_rec += 1
