@@ -19,7 +19,15 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
     """Draw speeds, torques, sleeve travel and stage/phase against time into a PNG."""
     c = result.channels
     t = c["t"]
-    fig, ax = plt.subplots(4, 1, sharex=True, figsize=(11, 11), constrained_layout=True)
+    fig, panels = plt.subplots(
+        5,
+        1,
+        sharex=True,
+        figsize=(11, 13),
+        constrained_layout=True,
+        gridspec_kw={"height_ratios": [3, 2, 3, 3, 2]},
+    )
+    ax = list(panels)
     ax[0].plot(t, c["w_motor"] * RPM, label="motor", lw=1.0)
     ax[0].plot(t, c["w_sleeve"] * RPM, label="sleeve / output shaft", lw=1.5)
     for g in (1, 2, 3):
@@ -27,6 +35,20 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
         ax[0].plot(t, c[f"w_ring{g}"] * RPM, lw=0.4, ls=":", label=f"guide ring {g}")
     ax[0].set_ylabel("speed (rpm)")
     ax[0].legend(ncol=4, fontsize=8)
+    # The few rpm that matter in phase IV are invisible on the speed scale: zoom on them.
+    lim = 1.0
+    for s in result.shifts:
+        dw = (c[f"w_dog{s.to_gear}"] - c["w_sleeve"]) * RPM
+        ax[1].plot(t, dw, lw=1.0, label=f"dog gear {s.to_gear} - sleeve")
+        if np.isfinite(s.engage_start_s):
+            m = (t >= s.engage_start_s) & (t <= (s.lock_s if np.isfinite(s.lock_s) else t[-1]))
+            if m.any():
+                lim = max(lim, 1.5 * float(np.max(np.abs(dw[m]))))
+    ax[1].set_ylim(-lim, lim)
+    ax[1].axhline(0.0, color="0.5", lw=0.5)
+    ax[1].set_ylabel("speed difference (rpm)")
+    ax[1].legend(fontsize=8)
+    ax = [ax[0], *ax[2:]]
     ax[1].plot(t, c["t_halfshaft"], label="half shaft")
     ax[1].plot(t, c["t_outshaft"], label="output shaft", lw=0.8)
     ax[1].plot(t, c["t_motor"], label="motor")
@@ -47,7 +69,7 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
     ax[3].set_xlabel("time (s)")
     ax[3].legend(fontsize=8)
     for s in result.shifts:
-        for a in ax:
+        for a in panels:  # not the jerk twin axis, which would cover the travel curve
             if np.isfinite(s.lock_s):
                 a.axvspan(s.engage_start_s, s.lock_s, color="0.9", zorder=-1)
     if title:
