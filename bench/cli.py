@@ -15,6 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from sim import ParameterError, Params, Result, Scenario, load_params, simulate
+from sim.params import override
 
 app = typer.Typer(
     help="Hardware-in-the-loop test bench for the Harpoon-shift synchronizer rig.",
@@ -182,7 +183,7 @@ def _apply_options(
         over["synchronizer"]["dog_chamfer_deg"] = chamfer_deg
     if motor_inertia is not None:
         over["powertrain"]["j_m"] = motor_inertia
-    return params.replace(**{k: v for k, v in over.items() if v})
+    return override(params, {k: v for k, v in over.items() if v}, "command-line option")
 
 
 def _run_with_progress(scenario: Scenario, quiet: bool) -> Result:

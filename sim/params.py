@@ -356,6 +356,11 @@ def _apply(base: Params, overrides: dict[str, Any], source: str) -> Params:
     return dataclasses.replace(base, **new_sections)
 
 
+def override(params: Params, sections: dict[str, dict[str, Any]], source: str) -> Params:
+    """Return params with the given fields replaced; errors name ``source`` as their origin."""
+    return _apply(params, sections, source)
+
+
 def load_params(path: str | Path | None = None, base: Params | None = None) -> Params:
     """Load parameters: defaults, overridden by the TOML file at ``path`` if given."""
     params = base or Params()
