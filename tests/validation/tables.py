@@ -69,50 +69,42 @@ class Ordering:
 
 
 def _pick(
-    results: dict[Row, ShiftMetrics], table: str, gears: tuple[int, int], k: float
+    results: dict[Row, ShiftMetrics], key: tuple[str, tuple[int, int], float]
 ) -> ShiftMetrics:
-    return next(
-        m for r, m in results.items() if r.table == table and r.gears == gears and r.k_rg == k
-    )
+    return next(m for r, m in results.items() if (r.table, r.gears, r.k_rg) == key)
+
+
+def _less(
+    metric: str, low: tuple[str, tuple[int, int], float], high: tuple[str, tuple[int, int], float]
+) -> Callable[[dict[Row, ShiftMetrics]], bool]:
+    """The model's metric in row `low` is below that in row `high` (rows: table, shift, k)."""
+    return lambda res: getattr(_pick(res, low), metric) < getattr(_pick(res, high), metric)
+
+
+def _gear_peaks(res: dict[Row, ShiftMetrics], gears: tuple[int, int]) -> list[float]:
+    return [m.torque_peak_nm for r, m in res.items() if r.table == "9.3" and r.gears == gears]
 
 
 ORDERINGS: list[Ordering] = [
     Ordering(
         "Table 9.5: the 100 Nm/rad spring gives a larger torque peak than 2500",
-        lambda res: (
-            _pick(res, "9.5", (2, 1), 100.0).torque_peak_nm
-            > _pick(res, "9.5", (2, 1), 2500.0).torque_peak_nm
-        ),
+        _less("torque_peak_nm", ("9.5", (2, 1), 2500.0), ("9.5", (2, 1), 100.0)),
     ),
     Ordering(
         "Table 9.5: the 100 Nm/rad spring engages sooner than 2500",
-        lambda res: (
-            _pick(res, "9.5", (2, 1), 100.0).engaging_time_s
-            < _pick(res, "9.5", (2, 1), 2500.0).engaging_time_s
-        ),
+        _less("engaging_time_s", ("9.5", (2, 1), 100.0), ("9.5", (2, 1), 2500.0)),
     ),
     Ordering(
         "Table 9.3: every 1st-gear torque peak exceeds every 3rd-gear one",
-        lambda res: (
-            min(m.torque_peak_nm for r, m in res.items() if r.table == "9.3" and r.gears == (2, 1))
-            > max(
-                m.torque_peak_nm for r, m in res.items() if r.table == "9.3" and r.gears == (2, 3)
-            )
-        ),
+        lambda res: min(_gear_peaks(res, (2, 1))) > max(_gear_peaks(res, (2, 3))),
     ),
     Ordering(
         "Table 9.3: the 2nd-gear engaging time grows from 2500 to 3500 Nm/rad",
-        lambda res: (
-            _pick(res, "9.3", (1, 2), 2500.0).engaging_time_s
-            < _pick(res, "9.3", (1, 2), 3500.0).engaging_time_s
-        ),
+        _less("engaging_time_s", ("9.3", (1, 2), 2500.0), ("9.3", (1, 2), 3500.0)),
     ),
     Ordering(
         "Table 9.3: the 3rd-gear engaging time grows from 1500 to 3500 Nm/rad",
-        lambda res: (
-            _pick(res, "9.3", (2, 3), 1500.0).engaging_time_s
-            < _pick(res, "9.3", (2, 3), 3500.0).engaging_time_s
-        ),
+        _less("engaging_time_s", ("9.3", (2, 3), 1500.0), ("9.3", (2, 3), 3500.0)),
     ),
 ]
 
