@@ -48,6 +48,14 @@ def simulate_cmd(
         int, typer.Option("--from-gear", help="Gear engaged at the start (1-3).")
     ] = 1,
     to_gear: Annotated[int, typer.Option("--to-gear", help="Target gear (1-3).")] = 2,
+    path: Annotated[
+        str | None,
+        typer.Option(
+            "--path",
+            help="Several shifts in a row, e.g. 1-2-3-2-1 (Figs. 6.4-6.8); replaces --from-gear "
+            "and --to-gear.",
+        ),
+    ] = None,
     motor_rpm: Annotated[
         float, typer.Option("--motor-rpm", help="Motor speed at the start of the shift (rpm).")
     ] = 1800.0,
@@ -122,17 +130,18 @@ def simulate_cmd(
         _fail(f"--out {out}: the extension must be .csv or .npz")
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
-    for opt, path in (("--out", out), ("--plot", plot)):
+    for opt, target in (("--out", out), ("--plot", plot)):
         # Check before the run, so a typo does not cost the simulation.
-        if path is not None and not path.resolve().parent.is_dir():
-            _fail(f"{opt} {path}: the folder {path.resolve().parent} does not exist")
+        if target is not None and not target.resolve().parent.is_dir():
+            _fail(f"{opt} {target}: the folder {target.resolve().parent} does not exist")
     try:
         params = load_params(params_file)
         params = _apply_options(
             params, dspeed_rpm, spring, chamfer_deg, motor_inertia, demand_torque, torque_phase
         )
+        gears = _parse_path(path) if path is not None else (from_gear, to_gear)
         scenario = Scenario(
-            gears=(from_gear, to_gear),
+            gears=gears,
             motor_rpm=motor_rpm,
             profile=profile.value,
             restore=not no_restore,
@@ -144,7 +153,8 @@ def simulate_cmd(
     result = _run_with_progress(scenario, quiet=as_json)
     summary = result.summary()
     if as_json:
-        summary.pop("shifts", None)
+        if len(result.shifts) == 1:
+            summary.pop("shifts", None)  # the one shift's keys are the top level
         typer.echo(json.dumps(summary, indent=2))
     else:
         _print_summary(result)
@@ -155,10 +165,18 @@ def simulate_cmd(
         if plot is not None:
             from bench.plots import plot_result
 
-            plot_result(result, plot, title=f"{from_gear} -> {to_gear} at {motor_rpm:g} rpm")
+            title = " -> ".join(str(g) for g in scenario.gears) + f" at {motor_rpm:g} rpm"
+            plot_result(result, plot, title=title)
             console.print(f"plot written to {plot}")
     except OSError as exc:
         _fail(f"cannot write {exc.filename}: {exc.strerror}")
+
+
+def _parse_path(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(g) for g in text.replace(",", "-").split("-"))
+    except ValueError:
+        raise ParameterError(f"--path {text!r}: gears separated by '-', e.g. 1-2-3-2-1") from None
 
 
 def _apply_options(

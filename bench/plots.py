@@ -37,13 +37,20 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
     ax[0].legend(ncol=4, fontsize=8)
     # The few rpm that matter in phase IV are invisible on the speed scale: zoom on them.
     lim = 1.0
+    colours = {1: "tab:green", 2: "tab:purple", 3: "tab:pink"}
+    labelled: set[int] = set()
     for s in result.shifts:
-        dw = (c[f"w_dog{s.to_gear}"] - c["w_sleeve"]) * RPM
-        ax[1].plot(t, dw, lw=1.0, label=f"dog gear {s.to_gear} - sleeve")
-        if np.isfinite(s.engage_start_s):
-            m = (t >= s.engage_start_s) & (t <= (s.lock_s if np.isfinite(s.lock_s) else t[-1]))
-            if m.any():
-                lim = max(lim, 1.5 * float(np.max(np.abs(dw[m]))))
+        if not np.isfinite(s.engage_start_s):
+            continue
+        # From the end of synchronisation to shortly after lock-up, when it matters.
+        end = s.lock_s + 0.1 if np.isfinite(s.lock_s) else t[-1]
+        m = (t >= s.engage_start_s - 0.02) & (t <= end)
+        dw = (c[f"w_dog{s.to_gear}"][m] - c["w_sleeve"][m]) * RPM
+        label = None if s.to_gear in labelled else f"dog gear {s.to_gear} - sleeve"
+        labelled.add(s.to_gear)
+        ax[1].plot(t[m], dw, lw=1.0, color=colours[s.to_gear], label=label)
+        if dw.size:
+            lim = max(lim, 1.5 * float(np.max(np.abs(dw[t[m] >= s.engage_start_s]))))
     ax[1].set_ylim(-lim, lim)
     ax[1].axhline(0.0, color="0.5", lw=0.5)
     ax[1].set_ylabel("speed difference (rpm)")

@@ -85,3 +85,24 @@ def test_output_folder_is_checked_before_the_run(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "does not exist" in res.output
     res = runner.invoke(app, ["simulate", "--params", str(tmp_path)])
     assert res.exit_code == 2 and "cannot read" in res.output
+
+
+def test_multi_shift_path_saves_and_plots(tmp_path: Path) -> None:
+    csv, png = tmp_path / "m.csv", tmp_path / "m.png"
+    res = runner.invoke(
+        app, ["simulate", "--path", "1-2-3-2-1", "--json", "--out", str(csv), "--plot", str(png)]
+    )
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert [(s["from_gear"], s["to_gear"]) for s in data["shifts"]] == [
+        (1, 2),
+        (2, 3),
+        (3, 2),
+        (2, 1),
+    ]
+    assert data["engaged"] is True
+    stage = np.loadtxt(csv, delimiter=",", skiprows=1)[:, 14]
+    assert (np.diff(stage) < 0).sum() >= 4  # each shift disengages once: 6 -> 0
+    assert png.stat().st_size > 10_000
+    res = runner.invoke(app, ["simulate", "--path", "1-x"])
+    assert res.exit_code == 2 and "--path" in res.output
