@@ -44,7 +44,7 @@ ASSUMED: dict[str, Assumed] = {
     "r_out": Assumed(0.050, "m", "outside radius of ring and dog gear (model-notes)"),
     # Tooth geometry (ch. 8-9, Table 9.1); see docs/model.md for the configuration-space form.
     "chamfer_axial_m": Assumed(
-        1.45e-05,
+        1.06e-05,
         "m",
         "chamfer axial length Delta L, fitted to Tables 9.3/9.5 (search range 0.01-1 mm): the "
         "relative kinetic energy at 10 rpm deflects a 2500 Nm/rad spring by only a few mrad, "
@@ -52,7 +52,7 @@ ASSUMED: dict[str, Assumed] = {
         fitted=True,
     ),
     "ring_tooth_rad": Assumed(
-        0.1932,
+        0.1298,
         "rad",
         "theta_1 as Table 9.1 uses it: the window of prong angles (groove plus both chamfers) "
         "through which a prong enters the ring; below the 0.785 rad pitch; fitted to Tables "
@@ -60,7 +60,7 @@ ASSUMED: dict[str, Assumed] = {
         fitted=True,
     ),
     "tip_offset_rad": Assumed(
-        9.66e-05,
+        0.00117,
         "rad",
         "theta_c of Fig. 8.2(b): the ring deflection at which a sleeve prong on the ring flank "
         "reaches the dog-gear chamfer; fitted to Tables 9.3/9.5",
@@ -68,7 +68,7 @@ ASSUMED: dict[str, Assumed] = {
     ),
     "ring_gap_rad": Assumed(0.015, "rad", "theta_gap of the ring travel limit (model-notes)"),
     "precompression_rad": Assumed(
-        0.00139,
+        0.000483,
         "rad",
         "spring pre-compression theta_rg0, T_pre = k_rg theta_rg0: enough to hold the ring "
         "against the ~1 Nm chamfer force; the 0.05-0.1 rad of model-notes gives 125-250 Nm "
@@ -77,7 +77,7 @@ ASSUMED: dict[str, Assumed] = {
     ),
     "preload_ramp_rad": Assumed(0.001, "rad", "theta_q1 of D, eq. 9.9"),
     "ring_phase_rad": Assumed(
-        (-0.0956, -0.0526, -0.0621),
+        (-0.0642, -0.0642, -0.0642),
         "rad",
         "angle of the sleeve prong from the target ring's groove centre when the sleeve "
         "leaves neutral (phase IV), one per gear, positive in the direction the prong moves "
@@ -95,13 +95,17 @@ ASSUMED: dict[str, Assumed] = {
         "motor torque that turns the dog gear out of a head-on-head block (Fig. 9.3f)",
     ),
     "nudge_after_s": Assumed(
-        0.02, "s", "time the sleeve must sit blocked on a tooth head before the motor nudges"
+        0.02,
+        "s",
+        "time the sleeve must sit blocked on a tooth (head or chamfer) before the motor turns "
+        "the dog gear (Fig. 9.3f)",
     ),
     "nudge_speed_rpm": Assumed(
         10.0,
         "rpm",
-        "speed difference the motor holds while it turns the dog gear off a tooth it is stuck "
-        "on; the thesis's threshold speed difference (ch. 9.5)",
+        "least speed difference the motor holds while it turns the dog gear off a tooth the "
+        "prong is blocked on (it holds the engagement's threshold if that is larger); the "
+        "thesis's 10 rpm threshold (ch. 9.5)",
     ),
     "lock_speed_tol_rad_s": Assumed(
         0.01, "rad/s", "speed match of sleeve and dog gear taken as 'identical' for stage 6"

@@ -164,7 +164,9 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             # the torque capped so the dog gear is turned gently rather than kicked.
             g = int(d[D_GEAR])
             gam = p[G1 + g]
-            err = gam * (y[W_S] + d[D_SGN] * p[NUDGE_W]) - y[W_GIN]
+            # The engagement's own speed difference, but never less than nudge_speed_rpm.
+            w_hold = max(p[DW_THR], p[NUDGE_W])
+            err = gam * (y[W_S] + d[D_SGN] * w_hold) - y[W_GIN]
             tm = pi_torque(err, d, p, p[NUDGE_T])
         if d[D_LOCK] > 0.0:
             # (V) Motor torque restoration.

@@ -91,8 +91,6 @@ from sim.layout import (
 _W_EPS = 0.01
 # Axial speed (m/s) below which a chamfer contact counts as not sliding (App. B, V = 0).
 _V_EPS = 1e-5
-# Relative speed (rad/s) below which a prong resting on a tooth head counts as stuck.
-_STUCK_W = 0.05
 
 
 @inline
@@ -386,11 +384,10 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     y[X_S] = x
     y[V_S] = v
     d[D_MODE] = mode
-    # A prong held on a ring tooth (head or chamfer) or a dog tooth with next to no relative
-    # motion is stuck: the shift control counts how long (head-on-head, Fig. 9.3f).
-    on_ring = mode == M_RHEAD or mode == M_RCHAM
-    on_dog = mode == M_DHEAD or mode == M_DCHAM
-    if (on_ring and abs(dphi) < _STUCK_W) or (on_dog and abs(du) < _STUCK_W):
+    # A prong held on a ring or dog tooth (head or chamfer) is blocked: the sleeve is not
+    # advancing, which is all a controller can see. The shift control counts how long
+    # (head-on-head, Fig. 9.3f).
+    if mode == M_RHEAD or mode == M_RCHAM or mode == M_DHEAD or mode == M_DCHAM:
         d[D_HEADT] += p[DT]
     else:
         d[D_HEADT] = 0.0

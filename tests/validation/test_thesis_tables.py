@@ -11,7 +11,7 @@ import pytest
 from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, run_all, within
 
 # Orderings the fitted model breaks (see docs/validation.md, "Orderings").
-NOT_MET: set[str] = {"Table 9.5: the 100 Nm/rad spring engages sooner than 2500"}
+NOT_MET: set[str] = set()
 
 
 @pytest.fixture(scope="module")
