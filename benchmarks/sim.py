@@ -90,6 +90,35 @@ def _child(code: str, *args: str, env: dict[str, str] | None = None) -> str:
     return out.stdout.strip().splitlines()[-1]
 
 
+def _kernel_alone(scenario, reps: int) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """Best time of the bare kernel loop with the parameters as a tuple and as an array."""
+    import math
+
+    import numpy as np
+
+    from sim import layout as L
+    from sim.kernel import run
+    from sim.scenario import engaged_state, packed_params
+    from sim.simulate import kernel_params
+
+    p = packed_params(scenario)
+    to, ts = scenario.shift_arrays()
+    n = round(1.3 / p[L.DT])
+    best = {}
+    for name, params in (("tuple", kernel_params(p)), ("array", p)):
+        times = []
+        for _ in range(reps + 1):  # the first run compiles or loads the cache
+            y, d = engaged_state(p, 0, scenario.motor_rpm * math.pi / 30, 80.0)
+            rec = np.empty((n // 5 + 1, L.NCH))
+            ev = np.empty((20000, 3))
+            cnt = np.zeros(1, dtype=np.int64)
+            t0 = time.perf_counter()
+            run(y, d, params, 0.0, n, 5, rec, 0, ev, cnt, to, ts)
+            times.append(time.perf_counter() - t0)
+        best[name] = min(times[1:])
+    return best["tuple"], best["array"]
+
+
 def main() -> None:
     quick = "--quick" in sys.argv
     from sim import Scenario, simulate  # noqa: F401  (used by eval below)
@@ -110,6 +139,13 @@ def main() -> None:
     print(f"compiled kernel: 1->2 upshift, {sim_s:.3f} s simulated at dt = 20 us")
     print(f"  best of {len(times)}: {best * 1e3:.2f} ms = {ms_per_sim_s:.2f} ms per simulated s")
     print(f"  real-time factor: {sim_s / best:.0f}x faster than real time")
+
+    tuple_s, array_s = _kernel_alone(scenario, 10 if quick else 30)
+    print(
+        f"kernel alone, parameters as a tuple: {1e3 * tuple_s / sim_s:.2f} ms per simulated s; "
+        f"as an array (they alias the state): {1e3 * array_s / sim_s:.2f}; "
+        f"ratio {array_s / tuple_s:.2f}"
+    )
 
     first = float(_child(FIRST_CALL))
     print(f"first call in a fresh process (numba cache warm): {first:.2f} s")
@@ -136,6 +172,8 @@ def main() -> None:
                 "solve_ivp_wall_s": base["wall_s"],
                 "solve_ivp_ms_per_sim_s": base_ms_per_sim_s,
                 "speedup_vs_solve_ivp": ratio,
+                "kernel_alone_tuple_ms_per_sim_s": 1e3 * tuple_s / sim_s,
+                "kernel_alone_array_ms_per_sim_s": 1e3 * array_s / sim_s,
                 "target_ms_per_sim_s": 10.0,
                 "target_speedup": 100.0,
                 "target_first_call_s": 3.0,
