@@ -282,8 +282,10 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     fdir = d[D_FDIR]
     mode = int(d[D_MODE])
     x = y[X_S]
-    if fdir < 0.0:
-        mode = M_FREE
+    if fdir < 0.0 or (fdir == 0.0 and x <= 0.0):
+        # Released, or coasting back with the valve off: the neutral stop holds it at 0.
+        if fdir < 0.0:
+            mode = M_FREE
         if x <= 0.0:
             x = 0.0
             y[V_S] = 0.0

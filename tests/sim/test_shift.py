@@ -181,3 +181,16 @@ def test_plant_step_must_be_whole_integrator_steps() -> None:
         plant.step(1e-5)
     with pytest.raises(ValueError, match="whole number"):
         plant.step(-1e-3)
+
+
+def test_plant_valve_off_while_releasing_stops_the_sleeve_at_neutral() -> None:
+    plant = Plant(Params(), gear=1, motor_rpm=1500.0)
+    plant.command(motor_torque_nm=0.0, shift_force=-1)
+    while plant.outputs().sleeve_travel_m > 1.5e-3:
+        plant.step(1e-4)
+    plant.command(shift_force=0)  # valve off while the sleeve still moves back
+    for _ in range(200):
+        out = plant.step(1e-3)
+    assert out.sleeve_travel_m == 0.0
+    assert out.stage == 0
+    plant.command(target_gear=2)  # allowed: the sleeve is in neutral
