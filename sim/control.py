@@ -34,7 +34,6 @@ from sim.layout import (
     KP,
     M_DCHAM,
     M_DHEAD,
-    M_FREE,
     M_NEUTRAL,
     M_RCHAM,
     M_RHEAD,
@@ -50,7 +49,7 @@ from sim.layout import (
     W_GIN,
     W_S,
 )  # fmt: skip
-from sim.synchronizer import _log, begin_engagement
+from sim.synchronizer import _log, begin_engagement, release
 
 PROFILE_STEP, PROFILE_BUMP = 0, 1
 
@@ -111,8 +110,7 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             phase = 2
             tm = 0.0
             d[D_FDIR] = -1.0
-            d[D_LOCK] = 0.0
-            d[D_MODE] = M_FREE
+            release(d)
             _log(ev, cnt, t, EV_PHASE, 2.0)
     elif phase == 2:
         tm = 0.0

@@ -13,11 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import layout as L
+from sim import powertrain as pt
 from sim.kernel import run
 from sim.params import Params
 from sim.result import Event, Result, decode_events, shift_metrics
 from sim.scenario import Scenario, engaged_state, packed_params, rigid_halfshaft_gain
-from sim.synchronizer import begin_engagement
+from sim.synchronizer import begin_engagement, release
 
 _EVENT_CAPACITY = 20000
 _CHUNK_S = 0.05
@@ -183,8 +184,7 @@ class Plant:
             if shift_force not in (-1, 0, 1):
                 raise ValueError(f"shift_force = {shift_force!r}: must be -1, 0 or +1")
             if shift_force < 0 and self._d[L.D_LOCK] > 0.0:
-                self._d[L.D_LOCK] = 0.0
-                self._d[L.D_MODE] = L.M_FREE
+                release(self._d)  # the same start of disengagement as simulate()'s phase II
             if shift_force > 0 and self._d[L.D_MODE] == L.M_NEUTRAL:
                 # The same start of engagement as simulate()'s phase IV.
                 begin_engagement(self._y, self._d, self._p, int(self._d[L.D_GEAR]))
@@ -225,8 +225,6 @@ class Plant:
         y, d, p = self._y, self._d, self._p
         g = int(d[L.D_GEAR])
         gam = p[L.G1 + g] if g >= 0 else 1.0
-        from sim import powertrain as pt
-
         return PlantOutputs(
             t_s=self._t,
             motor_rad_s=float(y[L.W_M]),

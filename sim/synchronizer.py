@@ -209,6 +209,13 @@ def begin_engagement(y, d, p, g: int) -> None:
 
 
 @inline
+def release(d) -> None:
+    """Leave stage 6 (start of disengagement): the sleeve is a free body again."""
+    d[D_LOCK] = 0.0
+    d[D_MODE] = M_FREE
+
+
+@inline
 def lock(y, d, p, g: int) -> None:
     """Enter stage 6: sleeve, ring and dog gear share one speed (eqs. 9.25-9.26).
 
