@@ -2,8 +2,9 @@
 
 numba's on-disk cache checks only the file a function is defined in, not the files it
 inlines, so an edit to, say, synchronizer.py would leave a stale compiled run() in
-kernel.py's cache. The cache therefore lives in a folder named after a hash of every
-source file under sim/: any edit compiles afresh.
+kernel.py's cache. The cache therefore lives in a folder named after a hash of the
+compiled sources under sim/ (every module that imports this one, and the layouts): any
+edit to them compiles afresh, an edit to the Python-only modules does not.
 """
 
 from __future__ import annotations
@@ -15,12 +16,17 @@ from pathlib import Path
 from numba import config, njit
 
 _SRC = Path(__file__).resolve().parent
+# The layouts are compiled in as constants; this file sets the compile options.
+_ALWAYS = frozenset({"jit.py", "layout.py"})
 
 
 def source_hash() -> str:
-    """Short hash of the sim package's sources (the key of the kernel cache)."""
+    """Short hash of the compiled sources of the sim package (the key of the kernel cache)."""
     h = hashlib.sha256()
     for f in sorted(_SRC.glob("*.py")):
+        text = f.read_text(encoding="utf-8")
+        if f.name not in _ALWAYS and "sim.jit import" not in text:
+            continue
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]

@@ -24,6 +24,7 @@ from sim.layout import (
     D_STAGE,
     D_SUB,
     D_TM,
+    D_TLIM_EXT,
     D_TM_EXT,
     D_WCMD,
     DT,
@@ -47,7 +48,6 @@ from sim.layout import (
     RW,
     TH_GIN,
     TH_R,
-    TLIM,
     V_S,
     W_DOUT,
     W_GIN,
@@ -159,7 +159,7 @@ def run(
         if ext:
             # The bench drives the plant: motor torque, or motor speed through the PI loop.
             if speed_mode:
-                d[D_TM] = pi_torque(d[D_WCMD] - y[W_M], d, p, p[TLIM])
+                d[D_TM] = pi_torque(d[D_WCMD] - y[W_M], d, p, d[D_TLIM_EXT])
             else:
                 d[D_TM] = d[D_TM_EXT]
             d[D_FDIR] = d[D_FEXT]

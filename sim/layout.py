@@ -43,13 +43,13 @@ NP = len(_P_NAMES)
 # Discrete state vector (floats, so one array carries it all).
 _D_NAMES = (
     "GEAR LOCK MODE SIDE KG STAGE SUB FDIR TM HEADT PHASE T0 WG0 INTEG SHIFT_K TSTART TGOAL "
-    "SGN PHI0_1 PHI0_2 PHI0_3 DWPREV NUDGING T_V_END TM_EXT FEXT EXT WCMD"
+    "SGN PHI0_1 PHI0_2 PHI0_3 DWPREV NUDGING T_V_END TM_EXT FEXT EXT WCMD TLIM_EXT"
 ).split()
 ND = len(_D_NAMES)
 (
     D_GEAR, D_LOCK, D_MODE, D_SIDE, D_KG, D_STAGE, D_SUB, D_FDIR, D_TM, D_HEADT, D_PHASE, D_T0,
     D_WG0, D_INTEG, D_SHIFT_K, D_TSTART, D_TGOAL, D_SGN, D_PHI0, _D_PHI0_2, _D_PHI0_3, D_DWPREV,
-    D_NUDGING, D_T_V_END, D_TM_EXT, D_FEXT, D_EXT, D_WCMD,
+    D_NUDGING, D_T_V_END, D_TM_EXT, D_FEXT, D_EXT, D_WCMD, D_TLIM_EXT,
 ) = range(ND)  # fmt: skip
 
 # External command modes of the Plant (d[D_EXT]): 0 = shift controller inside the loop.

@@ -108,6 +108,11 @@ class PlantOutputs:
     stage: int
     substate: int
     locked: bool
+    motor_torque_nm: float  # the torque the motor applies (its speed loop's output in speed mode)
+    sensor_torque_nm: float  # where the torque sensor sits: the output shaft
+    encoder_angle_rad: float  # the shaft the encoder sits on
+    encoder_rad_s: float
+    shift_force: float  # fraction of F_a pushing (+) or pulling (-) the sleeve
 
 
 class Plant:
@@ -136,6 +141,7 @@ class Plant:
         self._d[L.D_EXT] = L.EXT_TORQUE
         self._d[L.D_TM_EXT] = motor_torque_nm
         self._d[L.D_FEXT] = 1.0
+        self._d[L.D_TLIM_EXT] = self._p[L.TLIM]
         self._t = 0.0
         self._every = _record_every(
             self._p, sample_period_s or self.params.numerics.sample_period_s
@@ -154,19 +160,27 @@ class Plant:
         self,
         motor_torque_nm: float | None = None,
         motor_speed_rpm: float | None = None,
-        shift_force: int | None = None,
+        shift_force: float | None = None,
         target_gear: int | None = None,
+        torque_limit_nm: float | None = None,
     ) -> None:
         """Set what the bench drives; every command holds until the next one.
 
         motor_torque_nm: torque mode. motor_speed_rpm: speed mode, the motor's PI speed loop
         (Fig. 5.2 gains) tracks it within the torque limit. shift_force: +1 engage, 0 off,
-        -1 release. target_gear: the gear the next engagement goes into (sleeve in neutral).
+        -1 release, or a fraction of F_a in between while a valve opens. target_gear: the gear
+        the next engagement goes into (sleeve in neutral). torque_limit_nm: the limit of the
+        speed loop and of torque commands, at most the motor's (control.torque_limit_nm).
         """
         if motor_torque_nm is not None and motor_speed_rpm is not None:
             raise ValueError("give motor_torque_nm or motor_speed_rpm, not both")
+        if torque_limit_nm is not None:
+            top = self._p[L.TLIM]
+            if not (math.isfinite(torque_limit_nm) and 0.0 <= torque_limit_nm <= top):
+                raise ValueError(f"torque_limit_nm = {torque_limit_nm!r}: must be in [0, {top:g}] Nm")
+            self._d[L.D_TLIM_EXT] = float(torque_limit_nm)
         if motor_torque_nm is not None:
-            lim = self._p[L.TLIM]
+            lim = self._d[L.D_TLIM_EXT]
             self._d[L.D_TM_EXT] = max(-lim, min(lim, float(motor_torque_nm)))
             self._d[L.D_EXT] = L.EXT_TORQUE
         if motor_speed_rpm is not None:
@@ -181,8 +195,8 @@ class Plant:
                 raise ValueError("target gear can only change with the sleeve in neutral")
             self._d[L.D_GEAR] = target_gear - 1
         if shift_force is not None:
-            if shift_force not in (-1, 0, 1):
-                raise ValueError(f"shift_force = {shift_force!r}: must be -1, 0 or +1")
+            if not (math.isfinite(shift_force) and -1.0 <= shift_force <= 1.0):
+                raise ValueError(f"shift_force = {shift_force!r}: must be in [-1, +1]")
             if shift_force < 0 and self._d[L.D_LOCK] > 0.0:
                 release(self._d)  # the same start of disengagement as simulate()'s phase II
             if shift_force > 0 and self._d[L.D_MODE] == L.M_NEUTRAL:
@@ -236,4 +250,9 @@ class Plant:
             stage=int(d[L.D_STAGE]),
             substate=int(d[L.D_SUB]),
             locked=bool(d[L.D_LOCK] > 0.0),
+            motor_torque_nm=float(d[L.D_TM]),
+            sensor_torque_nm=float(pt.t_output(y, p)),
+            encoder_angle_rad=float(y[L.TH_S]),
+            encoder_rad_s=float(y[L.W_S]),
+            shift_force=float(d[L.D_FDIR]),
         )

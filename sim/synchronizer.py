@@ -145,7 +145,7 @@ def sync_torques(y, d, p):
     tr = 0.0
     tg = 0.0
     # The prong is pressed on a chamfer or a tooth head only while the shift force pushes.
-    fa = p[FA] if d[D_FDIR] > 0.0 else 0.0
+    fa = p[FA] * d[D_FDIR] if d[D_FDIR] > 0.0 else 0.0  # the valve may not be fully open
     fm = fa * p[RM]
     if mode == M_RCHAM:
         # S1 = side; chamfer kinematics xdot = (w_s - w_r) R_out cot(beta) (ch. 9.2).
@@ -305,7 +305,7 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
         _relabel(y, d, p, t, ev, cnt)
         return
     # From here the shift force pushes or is off: either way the teeth stop the prong.
-    fa = p[FA] if fdir > 0.0 else 0.0
+    fa = p[FA] * fdir if fdir > 0.0 else 0.0
     pitch = p[PITCH]
     raw = y[TH_S] - y[TH_R + g] - d[D_PHI0 + g]
     if mode == M_NEUTRAL or mode == M_RHEAD or (mode == M_FREE and x <= p[X1]):
