@@ -177,7 +177,9 @@ class Plant:
         if torque_limit_nm is not None:
             top = self._p[L.TLIM]
             if not (math.isfinite(torque_limit_nm) and 0.0 <= torque_limit_nm <= top):
-                raise ValueError(f"torque_limit_nm = {torque_limit_nm!r}: must be in [0, {top:g}] Nm")
+                raise ValueError(
+                    f"torque_limit_nm = {torque_limit_nm!r}: must be in [0, {top:g}] Nm"
+                )
             self._d[L.D_TLIM_EXT] = float(torque_limit_nm)
         if motor_torque_nm is not None:
             lim = self._d[L.D_TLIM_EXT]
