@@ -270,5 +270,9 @@ def save_channels(result: Result, path: Path) -> None:
     np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.9g")
 
 
+# Sub-commands live in modules of their own; each adds itself to the app with
+# register(app). They are imported here, at the end, so they can use helpers from this
+# module (one line per module, e.g. `from bench import rig_cmd` then `rig_cmd.register(app)`).
+
 if __name__ == "__main__":  # pragma: no cover
     app()
