@@ -129,7 +129,17 @@ class Plant:
         motor_rpm: float = 1500.0,
         motor_torque_nm: float = 0.0,
         sample_period_s: float | None = None,
+        *,
+        topology: str = "vehicle",
+        synchronizer: str = "bilateral",
     ) -> None:
+        if topology != "vehicle" or synchronizer != "bilateral":
+            raise ValueError(
+                f"topology={topology!r}, synchronizer={synchronizer!r}: only the vehicle "
+                "topology with the bilateral synchronizer is implemented so far"
+            )
+        self.topology = topology
+        self.synchronizer = synchronizer
         self.params = params or Params()
         self._p = L.pack(self.params)
         self._pk = kernel_params(self._p)
