@@ -1,0 +1,426 @@
+"""The four device interfaces, the sample block they deliver and their signal health.
+
+Each interface is an ABC whose public methods hold the shared logic (argument checks,
+range flags, health bookkeeping, speed from counts) and call a private transport part
+that each backend implements, as python-can's ``BusABC.recv`` calls ``_recv_internal``.
+Times are bench-clock nanoseconds (``int``) from the ``now_ns`` callable a backend is given.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from calibration.transfer import Calibration
+from drivers.errors import DriveFault
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+NowNs = Callable[[], int]
+
+ENCODER_PPR = 1024  # Kuebler 05.2400.1122.1024 (model-notes "Rig facts")
+ENCODER_CPR = 4 * ENCODER_PPR  # x4 quadrature
+ENCODER_MAX_COUNT_RATE = 4 * 160_000  # 160 kHz max pulse frequency, x4 edges
+
+
+@dataclass(frozen=True, slots=True)
+class Block:
+    """Samples that arrived since the last read: bench-clock times and values."""
+
+    t_ns: IntArray
+    values: FloatArray
+
+    def __post_init__(self) -> None:
+        if self.t_ns.shape != self.values.shape or self.t_ns.ndim != 1:
+            raise ValueError(
+                f"Block: t_ns {self.t_ns.shape} and values {self.values.shape} must be "
+                "1-D arrays of one length"
+            )
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @staticmethod
+    def empty() -> Block:
+        """A block with no samples."""
+        return Block(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float64))
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueBlock:
+    """A torque-sensor block: raw voltage, torque through the calibration, range flags.
+
+    torque_nm is NaN where the voltage is outside the calibration's valid range: flagged,
+    never extrapolated.
+    """
+
+    voltage: Block
+    torque_nm: FloatArray
+    in_range: BoolArray
+    calibration_id: str
+
+    def __len__(self) -> int:
+        return len(self.voltage)
+
+    @property
+    def t_ns(self) -> IntArray:
+        """Sample times (bench-clock ns)."""
+        return self.voltage.t_ns
+
+    def torque(self) -> Block:
+        """The torque as a Block (NaN where out of range)."""
+        return Block(self.voltage.t_ns, self.torque_nm)
+
+
+@dataclass(frozen=True, slots=True)
+class SignalHealth:
+    """What a sensor's stream looks like: staleness, range, dropouts, glitches."""
+
+    stale: bool
+    out_of_range: bool  # the last block had a sample outside the valid range
+    out_of_range_count: int
+    dropout_count: int  # gaps in the stream (missing samples or frames)
+    glitch_count: int  # physically impossible jumps (encoder)
+    last_t_ns: int | None
+    samples: int
+
+    @property
+    def ok(self) -> bool:
+        """True when the stream is fresh and in range."""
+        return not self.stale and not self.out_of_range and self.last_t_ns is not None
+
+
+@dataclass(slots=True)
+class _Tracker:
+    """Bookkeeping behind SignalHealth, shared by the sensors."""
+
+    period_ns: int
+    stale_after_ns: int
+    last_t_ns: int | None = None
+    samples: int = 0
+    dropouts: int = 0
+    glitches: int = 0
+    out_of_range_count: int = 0
+    out_of_range: bool = False
+    extra_dropouts: int = field(default=0)
+
+    def update(self, t_ns: IntArray) -> None:
+        n = t_ns.shape[0]
+        if n == 0:
+            return
+        gap = 1.5 * self.period_ns
+        if self.last_t_ns is not None and t_ns[0] - self.last_t_ns > gap:
+            self.dropouts += 1
+        if n > 1:
+            self.dropouts += int(np.count_nonzero(np.diff(t_ns) > gap))
+        self.last_t_ns = int(t_ns[-1])
+        self.samples += n
+
+    def health(self, now_ns: int) -> SignalHealth:
+        stale = self.last_t_ns is None or now_ns - self.last_t_ns > self.stale_after_ns
+        return SignalHealth(
+            stale=stale,
+            out_of_range=self.out_of_range,
+            out_of_range_count=self.out_of_range_count,
+            dropout_count=self.dropouts + self.extra_dropouts,
+            glitch_count=self.glitches,
+            last_t_ns=self.last_t_ns,
+            samples=self.samples,
+        )
+
+
+# --- motor speed controller -----------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class MotorStatus:
+    """The drive's state as last reported."""
+
+    t_ns: int
+    enabled: bool
+    fault: bool
+    fault_code: int
+    speed_rpm: float
+    torque_nm: float
+
+
+class MotorSpeedController(ABC):
+    """Enable/disable, speed setpoint (rpm), torque limit, actual speed and torque, faults."""
+
+    def __init__(self, name: str, *, max_speed_rpm: float, max_torque_nm: float) -> None:
+        self.name = name
+        self.max_speed_rpm = float(max_speed_rpm)
+        self.max_torque_nm = float(max_torque_nm)
+        self._setpoint_rpm = 0.0
+        self._torque_limit_nm = float(max_torque_nm)
+
+    @property
+    def setpoint_rpm(self) -> float:
+        """The last speed commanded."""
+        return self._setpoint_rpm
+
+    @property
+    def torque_limit_nm(self) -> float:
+        """The last torque limit commanded."""
+        return self._torque_limit_nm
+
+    def enable(self) -> None:
+        """Switch the drive on in speed mode; raise DriveFault while a fault is latched."""
+        st = self.read()
+        if st.fault:
+            msg = f"cannot enable: fault 0x{st.fault_code:04x} latched (reset_fault first)"
+            raise DriveFault(self.name, msg, st.fault_code)
+        self._enable()
+
+    def disable(self) -> None:
+        """Switch the drive off (no torque); allowed in any state."""
+        self._disable()
+
+    def set_speed_rpm(self, speed_rpm: float) -> None:
+        """Command a speed; the drive ramps to it within its torque limit."""
+        if not (math.isfinite(speed_rpm) and abs(speed_rpm) <= self.max_speed_rpm):
+            raise ValueError(
+                f"{self.name}: speed_rpm = {speed_rpm!r}: must be within "
+                f"±{self.max_speed_rpm:g} rpm"
+            )
+        self._set_speed(float(speed_rpm))
+        self._setpoint_rpm = float(speed_rpm)
+
+    def set_torque_limit_nm(self, torque_nm: float) -> None:
+        """Limit the torque the speed loop may use."""
+        if not (math.isfinite(torque_nm) and 0.0 <= torque_nm <= self.max_torque_nm):
+            raise ValueError(
+                f"{self.name}: torque_nm = {torque_nm!r}: must be in [0, {self.max_torque_nm:g}] Nm"
+            )
+        self._set_torque_limit(float(torque_nm))
+        self._torque_limit_nm = float(torque_nm)
+
+    def read(self) -> MotorStatus:
+        """The drive's latest state (actual speed and torque, enabled, fault)."""
+        return self._read()
+
+    def reset_fault(self) -> None:
+        """Clear a latched fault; the drive stays disabled until enable()."""
+        self._reset_fault()
+
+    def close(self) -> None:  # noqa: B027 - most backends have nothing to close
+        """Release the transport."""
+
+    @abstractmethod
+    def _enable(self) -> None: ...
+
+    @abstractmethod
+    def _disable(self) -> None: ...
+
+    @abstractmethod
+    def _set_speed(self, speed_rpm: float) -> None: ...
+
+    @abstractmethod
+    def _set_torque_limit(self, torque_nm: float) -> None: ...
+
+    @abstractmethod
+    def _read(self) -> MotorStatus: ...
+
+    @abstractmethod
+    def _reset_fault(self) -> None: ...
+
+
+# --- pneumatic valve ----------------------------------------------------------------
+
+
+class ValveState(StrEnum):
+    """Positions of the shift cylinder's 5/3 valve."""
+
+    ENGAGE = "engage"  # pressure pushes the sleeve towards the gear
+    RELEASE = "release"  # pressure pulls the sleeve back to neutral
+    VENT = "vent"  # both chambers to exhaust: no force
+
+
+class PneumaticValve(ABC):
+    """Engage, release or vent the shift cylinder; commanded and sensed state."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._commanded = ValveState.VENT
+
+    @property
+    def commanded(self) -> ValveState:
+        """The last state commanded."""
+        return self._commanded
+
+    def engage(self) -> None:
+        """Push the sleeve towards the target gear."""
+        self._command(ValveState.ENGAGE)
+
+    def release(self) -> None:
+        """Pull the sleeve back to neutral (the safe state)."""
+        self._command(ValveState.RELEASE)
+
+    def vent(self) -> None:
+        """Exhaust both chambers: no force either way."""
+        self._command(ValveState.VENT)
+
+    def sensed(self) -> ValveState | None:
+        """The state the cylinder's pressure switches report; None while in between."""
+        return self._sensed()
+
+    def close(self) -> None:  # noqa: B027
+        """Release the transport."""
+
+    def _command(self, state: ValveState) -> None:
+        self._apply(state)
+        self._commanded = state
+
+    @abstractmethod
+    def _apply(self, state: ValveState) -> None: ...
+
+    @abstractmethod
+    def _sensed(self) -> ValveState | None: ...
+
+
+# --- encoder ------------------------------------------------------------------------
+
+
+class Encoder(ABC):
+    """Quadrature counts with timestamps; angle and speed from them.
+
+    Speed is counts over time across a window (speed_window_s) rather than per sample: one
+    count is 1.5 mrad, so a 1 ms difference would quantise speed to 15 rpm.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        now_ns: NowNs,
+        *,
+        counts_per_rev: int = ENCODER_CPR,
+        sample_period_s: float = 1e-3,
+        stale_after_s: float = 0.02,
+        speed_window_s: float = 0.01,
+    ) -> None:
+        self.name = name
+        self.counts_per_rev = counts_per_rev
+        self._now_ns = now_ns
+        self._trk = _Tracker(round(sample_period_s * 1e9), round(stale_after_s * 1e9))
+        self._window_ns = round(speed_window_s * 1e9)
+        self._hist_t = np.zeros(0, dtype=np.int64)
+        self._hist_c = np.zeros(0, dtype=np.int64)
+
+    def read(self) -> Block:
+        """Cumulative counts that arrived since the last read (values are whole numbers)."""
+        t, c = self._read_counts()
+        if t.shape[0]:
+            prev_t = self._hist_t[-1:] if self._hist_t.shape[0] else t[:0]
+            prev_c = self._hist_c[-1:] if self._hist_c.shape[0] else c[:0]
+            tt = np.concatenate((prev_t, t))
+            cc = np.concatenate((prev_c, c))
+            if tt.shape[0] > 1:
+                dt = np.diff(tt) * 1e-9
+                jump = np.abs(np.diff(cc))
+                self._trk.glitches += int(np.count_nonzero(jump > ENCODER_MAX_COUNT_RATE * dt + 2))
+            self._trk.update(t)
+            ht = np.concatenate((self._hist_t, t))
+            hc = np.concatenate((self._hist_c, c))
+            keep = ht >= ht[-1] - self._window_ns
+            self._hist_t, self._hist_c = ht[keep], hc[keep]
+        return Block(t, c.astype(np.float64))
+
+    @property
+    def counts(self) -> int:
+        """The last count read (0 before any)."""
+        return int(self._hist_c[-1]) if self._hist_c.shape[0] else 0
+
+    @property
+    def angle_rad(self) -> float:
+        """The shaft angle from the last count."""
+        return self.counts * 2.0 * math.pi / self.counts_per_rev
+
+    @property
+    def speed_rad_s(self) -> float:
+        """Speed from counts over the window; NaN before two samples."""
+        if self._hist_t.shape[0] < 2:
+            return math.nan
+        dt = (self._hist_t[-1] - self._hist_t[0]) * 1e-9
+        dc = float(self._hist_c[-1] - self._hist_c[0])
+        return dc / self.counts_per_rev * 2.0 * math.pi / dt
+
+    @property
+    def speed_rpm(self) -> float:
+        """Speed in rpm."""
+        return self.speed_rad_s * 30.0 / math.pi
+
+    def health(self) -> SignalHealth:
+        """Staleness, dropouts and glitches of the count stream."""
+        return self._trk.health(self._now_ns())
+
+    def close(self) -> None:  # noqa: B027
+        """Release the transport."""
+
+    @abstractmethod
+    def _read_counts(self) -> tuple[IntArray, IntArray]:
+        """Times (bench ns) and cumulative counts (unwrapped) since the last call."""
+
+
+# --- torque sensor ------------------------------------------------------------------
+
+
+class TorqueSensor(ABC):
+    """Telemetry voltage and torque through the active calibration, with signal health."""
+
+    def __init__(
+        self,
+        name: str,
+        calibration: Calibration,
+        now_ns: NowNs,
+        *,
+        sample_rate_hz: float = 10_000.0,
+        stale_after_s: float = 0.01,
+    ) -> None:
+        self.name = name
+        self._cal = calibration
+        self._now_ns = now_ns
+        self.sample_rate_hz = float(sample_rate_hz)
+        self._trk = _Tracker(round(1e9 / sample_rate_hz), round(stale_after_s * 1e9))
+
+    @property
+    def calibration(self) -> Calibration:
+        """The calibration applied to the voltage."""
+        return self._cal
+
+    def set_calibration(self, calibration: Calibration) -> None:
+        """Apply another calibration from the next read on."""
+        self._cal = calibration
+
+    def read(self) -> TorqueBlock:
+        """Samples since the last read: voltage, torque (NaN out of range), range flags."""
+        v = self._read_voltage()
+        lo, hi = self._cal.valid_range_v
+        x = v.values
+        ok = (x >= lo) & (x <= hi)
+        torque = self._cal.torque_nm(x)
+        n_bad = x.shape[0] - int(np.count_nonzero(ok))
+        if n_bad:
+            torque = np.where(ok, torque, np.nan)
+            self._trk.out_of_range_count += n_bad
+        if x.shape[0]:
+            self._trk.out_of_range = n_bad > 0
+        self._trk.update(v.t_ns)
+        return TorqueBlock(v, torque, ok, self._cal.id)
+
+    def health(self) -> SignalHealth:
+        """Staleness, range and dropouts of the telemetry stream."""
+        return self._trk.health(self._now_ns())
+
+    def close(self) -> None:  # noqa: B027
+        """Release the transport."""
+
+    @abstractmethod
+    def _read_voltage(self) -> Block:
+        """Voltage samples (bench ns, V) since the last call."""
