@@ -80,3 +80,29 @@ class LinearCalibration:
     def voltage_v(self, torque_nm: FloatArray) -> FloatArray:
         """Voltage for each torque."""
         return np.asarray(torque_nm, dtype=np.float64) / self.gain_nm_per_v + self.zero_v
+
+
+@dataclass(frozen=True, slots=True)
+class CheckedTorque:
+    """Torques read through a calibration, with the readings outside its range flagged."""
+
+    torque_nm: FloatArray  # NaN where out_of_range: no extrapolated value leaks out
+    out_of_range: npt.NDArray[np.bool_]
+
+    @property
+    def any_out_of_range(self) -> bool:
+        """Whether any reading fell outside the calibrated voltages."""
+        return bool(np.any(self.out_of_range))
+
+
+def checked_torque_nm(calibration: Calibration, voltage_v: npt.ArrayLike) -> CheckedTorque:
+    """Read torques through a calibration; flag (and blank) voltages outside its range.
+
+    A NaN voltage counts as out of range. The driver decides what a flag means (signal
+    health, a trip); this function never returns an extrapolated torque.
+    """
+    v = np.asarray(voltage_v, dtype=np.float64)
+    lo, hi = calibration.valid_range_v
+    outside = ~((v >= lo) & (v <= hi))
+    torque = np.where(outside, np.nan, calibration.torque_nm(v))
+    return CheckedTorque(torque_nm=np.asarray(torque, dtype=np.float64), out_of_range=outside)
