@@ -1,0 +1,278 @@
+"""Load a recording, finished or not, into numpy arrays, events, results and metadata."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from google.protobuf.message import DecodeError
+from mcap.records import Attachment, Channel, Header, Message, Schema
+from mcap.records import Metadata as McapMetadata
+
+from recordings import codec, scan
+from recordings.types import (
+    Event,
+    Metadata,
+    RecordingError,
+    ResultRow,
+    RunState,
+    RunStatus,
+    Sample,
+    SignalBlock,
+)
+
+
+@dataclass(slots=True)
+class AttachedFile:
+    """An attachment: a file stored in the recording."""
+
+    name: str
+    media_type: str
+    data: bytes
+
+
+@dataclass(slots=True)
+class Recording:
+    """Everything a recording holds.
+
+    ``status`` is what to report: the last recorded status if the file was finished,
+    ``unfinished`` (with the last recorded status in the reason) if it was not.
+    ``signals`` and ``plant`` map channel names to one SignalBlock each, the whole run.
+    ``problems`` lists what the reader had to skip or could not read, one line each.
+    """
+
+    path: Path
+    finished: bool
+    status: RunStatus
+    recorded_status: RunStatus | None
+    metadata: Metadata
+    signals: dict[str, SignalBlock]
+    plant: dict[str, SignalBlock]
+    events: list[Event]
+    results: list[ResultRow]
+    attachments: dict[str, AttachedFile]
+    statuses: list[RunStatus] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    lost_bytes: int = 0
+    message_count: int = 0
+
+    def channels(self) -> Iterator[SignalBlock]:
+        """Yield every channel, bench signals first, then the plant's."""
+        yield from self.signals.values()
+        yield from self.plant.values()
+
+    @property
+    def t_start_ns(self) -> int | None:
+        """First sample or event time on the bench clock, None for an empty recording."""
+        ts = [int(c.t_ns[0]) for c in self.channels() if len(c)]
+        ts += [e.t_ns for e in self.events[:1]] + [r.t_ns for r in self.results[:1]]
+        return min(ts) if ts else None
+
+    @property
+    def t_end_ns(self) -> int | None:
+        """Last sample or event time on the bench clock, None for an empty recording."""
+        ts = [int(c.t_ns[-1]) for c in self.channels() if len(c)]
+        ts += [e.t_ns for e in self.events[-1:]] + [r.t_ns for r in self.results[-1:]]
+        return max(ts) if ts else None
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first to the last sample or event."""
+        a, b = self.t_start_ns, self.t_end_ns
+        return 0.0 if a is None or b is None else (b - a) / 1e9
+
+    def summary(self) -> dict[str, Any]:
+        """Return what `harpoon-bench replay --json` and `info --json` print."""
+        return {
+            "path": str(self.path),
+            "finished": self.finished,
+            "status": self.status.state.value,
+            "reason": self.status.reason,
+            "recorded_status": None
+            if self.recorded_status is None
+            else self.recorded_status.state.value,
+            "duration_s": self.duration_s,
+            "t_start_ns": self.t_start_ns,
+            "t_end_ns": self.t_end_ns,
+            "metadata": self.metadata.to_json(),
+            "channels": {c.topic: {"unit": c.unit, "samples": len(c)} for c in self.channels()},
+            "events": len(self.events),
+            "results": [
+                {
+                    "engagement": r.engagement,
+                    "t_ns": r.t_ns,
+                    "passed": r.passed,
+                    "reason": r.reason,
+                    "values": dict(r.values),
+                    "units": dict(r.units),
+                }
+                for r in self.results
+            ],
+            "attachments": sorted(self.attachments),
+            "problems": list(self.problems),
+        }
+
+
+@dataclass(slots=True)
+class _Walk:
+    """Raw content of a file, as the scanner found it, with decoded samples."""
+
+    state: scan.ScanState
+    header: Header | None = None
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: list[McapMetadata] = field(default_factory=list)
+    attachments: list[Attachment] = field(default_factory=list)
+    skipped_topics: set[str] = field(default_factory=set)
+    message_count: int = 0
+
+
+class _Walker:
+    """Decode the records of a file into samples, collecting the rest on the side."""
+
+    def __init__(self, path: Path) -> None:
+        self.w = _Walk(scan.ScanState(Path(path)))
+
+    def samples(self, raw: list[Message] | None = None) -> Iterator[tuple[int, Sample]]:
+        """Yield (log_time, sample) in file order; keep raw messages in ``raw`` if given."""
+        w = self.w
+        for rec in scan.records(w.state):
+            if isinstance(rec, Message):
+                ch = w.channels.get(rec.channel_id)
+                sc = w.schemas.get(ch.schema_id) if ch is not None else None
+                if ch is None or sc is None:
+                    w.state.problems.append(f"message on unknown channel {rec.channel_id} skipped")
+                    continue
+                if raw is not None:
+                    raw.append(rec)
+                w.message_count += 1
+                if sc.name not in (codec.SIGNAL_SCHEMA, codec.EVENT_SCHEMA, codec.RESULT_SCHEMA):
+                    if ch.topic not in w.skipped_topics:
+                        w.skipped_topics.add(ch.topic)
+                        w.state.problems.append(
+                            f"topic {ch.topic}: schema {sc.name!r} is not a harpoon-bench "
+                            "schema, skipped"
+                        )
+                    continue
+                try:
+                    sample = codec.decode(sc.name, ch.topic, rec.data)
+                except (DecodeError, ValueError, KeyError) as exc:
+                    w.state.problems.append(
+                        f"topic {ch.topic}: message at t={rec.log_time} ns undecodable ({exc})"
+                    )
+                    continue
+                yield rec.log_time, sample
+            elif isinstance(rec, Channel):
+                w.channels[rec.id] = rec
+            elif isinstance(rec, Schema):
+                w.schemas[rec.id] = rec
+            elif isinstance(rec, McapMetadata):
+                w.metadata.append(rec)
+            elif isinstance(rec, Attachment):
+                w.attachments.append(rec)
+            elif isinstance(rec, Header):
+                w.header = rec
+
+    def check_is_recording(self) -> None:
+        """Raise RecordingError unless the file is one of ours (by header, metadata or schema)."""
+        w = self.w
+        ours = (
+            (w.header is not None and w.header.library.startswith(codec.LIBRARY))
+            or any(m.name == codec.RUN_RECORD for m in w.metadata)
+            or any(s.name.startswith("harpoon.recordings.") for s in w.schemas.values())
+        )
+        if not ours:
+            raise RecordingError(
+                f"{w.state.path}: an MCAP file, but not a harpoon-bench recording "
+                "(no harpoon.run metadata and no harpoon.recordings schema)"
+            )
+
+
+def read(path: str | Path) -> Recording:
+    """Load a recording; tolerate an unfinished or truncated file and say so.
+
+    Raise RecordingError for a missing, empty or non-MCAP file or an MCAP file that is not
+    a harpoon-bench recording.
+    """
+    walker = _Walker(Path(path))
+    blocks: dict[str, list[SignalBlock]] = {}
+    events: list[Event] = []
+    results: list[ResultRow] = []
+    for _, s in walker.samples():
+        if isinstance(s, SignalBlock):
+            blocks.setdefault(s.topic, []).append(s)
+        elif isinstance(s, Event):
+            events.append(s)
+        else:
+            results.append(s)
+    walker.check_is_recording()
+    w = walker.w
+    # Channels registered but never written to (declared, or the run ended first) show empty.
+    for ch in w.channels.values():
+        sc = w.schemas.get(ch.schema_id)
+        if sc is not None and sc.name == codec.SIGNAL_SCHEMA and ch.topic not in blocks:
+            blocks[ch.topic] = []
+            w.state.problems.append(f"channel {ch.topic}: no samples")
+    units = {ch.topic: ch.metadata.get("unit", "") for ch in w.channels.values()}
+    signals: dict[str, SignalBlock] = {}
+    plant: dict[str, SignalBlock] = {}
+    for topic, bs in blocks.items():
+        is_plant = topic.startswith(codec.PLANT_PREFIX)
+        name = topic.removeprefix(codec.PLANT_PREFIX if is_plant else codec.SIGNAL_PREFIX)
+        unit = bs[0].unit if bs else units.get(topic, "")
+        t = np.concatenate([b.t_ns for b in bs]) if bs else np.empty(0, np.int64)
+        v = np.concatenate([b.values for b in bs]) if bs else np.empty(0, np.float64)
+        (plant if is_plant else signals)[name] = SignalBlock(name, unit, t, v, is_plant)
+
+    meta, statuses = _provenance(w)
+    recorded = statuses[-1] if statuses else None
+    if w.state.finished:
+        status = recorded or RunStatus(RunState.unfinished, "no status record in the file")
+    else:
+        last = recorded.state.value if recorded else "none"
+        status = RunStatus(
+            RunState.unfinished,
+            f"the file was not finished (writer killed or lost); last recorded status: {last}",
+        )
+    return Recording(
+        path=w.state.path,
+        finished=w.state.finished,
+        status=status,
+        recorded_status=recorded,
+        metadata=meta,
+        signals=signals,
+        plant=plant,
+        events=events,
+        results=results,
+        attachments={a.name: AttachedFile(a.name, a.media_type, a.data) for a in w.attachments},
+        statuses=statuses,
+        problems=list(w.state.problems),
+        lost_bytes=w.state.lost_bytes,
+        message_count=w.message_count,
+    )
+
+
+def _provenance(w: _Walk) -> tuple[Metadata, list[RunStatus]]:
+    meta = Metadata()
+    statuses: list[RunStatus] = []
+    for m in w.metadata:
+        try:
+            if m.name == codec.RUN_RECORD:
+                rec = dict(m.metadata)
+                rec.pop("recording_format", None)
+                meta = Metadata.from_record(rec)
+            elif m.name == codec.STATUS_RECORD:
+                statuses.append(RunStatus.from_record(m.metadata))
+        except (KeyError, ValueError) as exc:
+            w.state.problems.append(f"metadata record {m.name!r} unreadable ({exc})")
+    return meta, statuses
+
+
+def iter_samples(path: str | Path) -> Iterator[tuple[int, Sample]]:
+    """Yield (log_time_ns, sample) in file order, as recorded (blocks of about 100 ms)."""
+    walker = _Walker(Path(path))
+    yield from walker.samples()
+    walker.check_is_recording()
