@@ -1,0 +1,266 @@
+"""Commands on recordings: info, view, replay, recover, export."""
+
+from __future__ import annotations
+
+import json
+import math
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, NoReturn
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from recordings import Recording, RecordingError, read, recover
+from recordings.recover import default_output
+
+console = Console(stderr=True, soft_wrap=True)
+RunArg = Annotated[Path, typer.Argument(help="The recording (.mcap).", show_default=False)]
+
+
+class ExportFormat(StrEnum):
+    """File format of `export`."""
+
+    csv = "csv"
+    parquet = "parquet"
+
+
+def _fail(msg: str) -> NoReturn:
+    console.print(f"[bold red]error:[/] {msg}", highlight=False)
+    raise typer.Exit(2)
+
+
+def _load(path: Path) -> Recording:
+    try:
+        rec = read(path)
+    except RecordingError as exc:
+        _fail(str(exc))
+    if not rec.finished:
+        console.print(
+            f"[yellow]warning:[/] {path} was not finished; showing what it holds "
+            f"(`harpoon-bench recover {path}` writes a finished copy)",
+            highlight=False,
+        )
+    return rec
+
+
+def info_cmd(
+    run: RunArg,
+    as_json: Annotated[bool, typer.Option("--json", help="Print as one JSON object.")] = False,
+) -> None:
+    """Show a recording's status, provenance, channels, events, results and problems."""
+    rec = _load(run)
+    if as_json:
+        typer.echo(json.dumps(rec.summary(), indent=2))
+        return
+    out = Console()
+    out.print(_status_line(rec), highlight=False)
+    meta = Table(title="provenance", show_header=False)
+    for k, v in rec.metadata.to_json().items():
+        if k == "model_parameters" and v:
+            v = f"{len(v)} characters of JSON"
+        if v not in ("", None, {}):
+            meta.add_row(k, str(v))
+    out.print(meta)
+    ch = Table(title="channels")
+    for col in ("topic", "unit", "samples", "rate", "from", "to"):
+        ch.add_column(col, justify="left" if col in ("topic", "unit") else "right")
+    for c in rec.channels():
+        n = len(c)
+        span = (c.t_ns[-1] - c.t_ns[0]) / 1e9 if n > 1 else 0.0
+        rate = f"{(n - 1) / span:.6g} Hz" if span > 0 else "-"
+        t0 = f"{c.t_ns[0] / 1e9:.3f} s" if n else "-"
+        t1 = f"{c.t_ns[-1] / 1e9:.3f} s" if n else "-"
+        ch.add_row(c.topic, c.unit, str(n), rate, t0, t1)
+    out.print(ch)
+    kinds: dict[str, int] = {}
+    for e in rec.events:
+        kinds[e.kind.value] = kinds.get(e.kind.value, 0) + 1
+    out.print(
+        f"events: {len(rec.events)}"
+        + (" (" + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items())) + ")" if kinds else "")
+    )
+    out.print(f"results: {len(rec.results)} engagements")
+    if rec.attachments:
+        out.print("attachments: " + ", ".join(sorted(rec.attachments)))
+    for p in rec.problems:
+        out.print(f"[yellow]problem:[/] {p}", highlight=False)
+
+
+def _status_line(rec: Recording) -> str:
+    s = rec.status
+    text = f"status: [bold]{s.state.value}[/]" + (f" ({s.reason})" if s.reason else "")
+    state = "finished" if rec.finished else "UNFINISHED"
+    return text + f"; {rec.duration_s:.3f} s recorded; file {state}"
+
+
+def replay_cmd(
+    run: RunArg,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    rerun: Annotated[
+        bool, typer.Option("--rerun", help="Show the recording in a spawned Rerun viewer.")
+    ] = False,
+) -> None:
+    """Print a summary of a run: conditions, status, result table (or show it in Rerun)."""
+    rec = _load(run)
+    if as_json:
+        typer.echo(json.dumps(rec.summary(), indent=2))
+    else:
+        _print_replay(rec)
+    if rerun:
+        _view(rec, None)
+
+
+def _print_replay(rec: Recording) -> None:
+    out = Console()
+    m = rec.metadata
+    out.print(_status_line(rec), highlight=False)
+    cond = [("backend", m.backend), ("seed", m.seed), ("rig", m.rig_file)]
+    cond += [("sequence", m.sequence_file), ("calibration", m.calibration)]
+    out.print("conditions: " + ", ".join(f"{k} {v}" for k, v in cond if v not in ("", None)))
+    counts = ", ".join(f"{c.topic} {len(c)}" for c in rec.channels())
+    out.print(f"samples: {counts or 'none'}")
+    if not rec.results:
+        out.print("results: none")
+        return
+    names = sorted({k for r in rec.results for k in r.values})
+    units = {k: u for r in rec.results for k, u in r.units.items() if u}
+    table = Table(title="engagements")
+    table.add_column("#", justify="right")
+    for n in names:
+        table.add_column(f"{n} [{units[n]}]" if n in units else n, justify="right")
+    table.add_column("verdict")
+    for r in rec.results:
+        cells = [_num(r.values.get(n)) for n in names]
+        verdict = {None: "-", True: "pass", False: f"[red]fail[/] {r.reason}"}[r.passed]
+        table.add_row(str(r.engagement), *cells, verdict)
+    out.print(table)
+
+
+def _num(v: float | None) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.6g}"
+
+
+def view_cmd(
+    run: RunArg,
+    save: Annotated[
+        Path | None,
+        typer.Option("--save", help="Write the .rrd here and open no viewer (headless)."),
+    ] = None,
+) -> None:
+    """Convert a recording to Rerun (.rrd with a layout) and open the viewer."""
+    if save is not None and save.suffix.lower() != ".rrd":
+        _fail(f"--save {save}: the extension must be .rrd")
+    if save is not None and not save.resolve().parent.is_dir():
+        _fail(f"--save {save}: the folder {save.resolve().parent} does not exist")
+    _view(_load(run), save)
+
+
+def _view(rec: Recording, save: Path | None) -> None:
+    from recordings import rerun_export
+
+    target = save if save is not None else rec.path.with_suffix(".rrd")
+    try:
+        rows = rerun_export.export_rrd(rec, target)
+        console.print(f"{target} written ({sum(rows.values())} rows in {len(rows)} entities)")
+        if save is None:
+            rerun_export.spawn_viewer(target)
+    except RecordingError as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"cannot write {target}: {exc.strerror}")
+
+
+def recover_cmd(
+    run: RunArg,
+    out: Annotated[
+        Path | None,
+        typer.Option("-o", "--out", help="Output file [default: RUN.recovered.mcap]."),
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace the output if it exists.")
+    ] = False,
+) -> None:
+    """Rewrite an unfinished recording (writer killed) into a finished one, status crashed."""
+    try:
+        dst = recover(run, out, force=force)
+        rec = read(dst)
+    except RecordingError as exc:
+        _fail(str(exc))
+    except OSError as exc:
+        _fail(f"cannot write {out or default_output(run)}: {exc.strerror}")
+    console.print(f"{dst} written: status {rec.status.state.value} ({rec.status.reason})")
+
+
+def export_cmd(
+    run: RunArg,
+    out_dir: Annotated[Path, typer.Argument(help="Folder for one file per channel.")],
+    fmt: Annotated[ExportFormat, typer.Option("--format", help="csv or parquet.")] = (
+        ExportFormat.csv
+    ),
+) -> None:
+    """Write each channel to a file of its own (t_s and value columns), plus events and results."""
+    rec = _load(run)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        n = _export(rec, out_dir, fmt)
+    except OSError as exc:
+        _fail(f"cannot write in {out_dir}: {exc.strerror}")
+    console.print(f"{n} files written to {out_dir}")
+
+
+def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> int:
+    tables: dict[str, dict[str, list[object] | np.ndarray]] = {}
+    for c in rec.channels():
+        name = ("plant." if c.plant else "") + c.channel.replace("/", ".")
+        tables[name] = {"t_ns": c.t_ns, f"{c.channel} [{c.unit}]": c.values}
+    tables["events"] = {
+        "t_ns": [e.t_ns for e in rec.events],
+        "kind": [e.kind.value for e in rec.events],
+        "name": [e.name for e in rec.events],
+        "value": [e.value for e in rec.events],
+        "number": [e.number for e in rec.events],
+        "detail": [e.detail for e in rec.events],
+    }
+    names = sorted({k for r in rec.results for k in r.values})
+    res: dict[str, list[object] | np.ndarray] = {
+        "engagement": [r.engagement for r in rec.results],
+        "t_ns": [r.t_ns for r in rec.results],
+    }
+    units = {k: u for r in rec.results for k, u in r.units.items() if u}
+    for k in names:
+        res[f"{k} [{units[k]}]" if k in units else k] = [
+            r.values.get(k, math.nan) for r in rec.results
+        ]
+    res["passed"] = [r.passed for r in rec.results]
+    res["reason"] = [r.reason for r in rec.results]
+    tables["results"] = res
+    if fmt is ExportFormat.parquet:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            _fail('Parquet export needs pyarrow: pip install pyarrow (or "harpoon-bench[viewer]")')
+        for name, cols in tables.items():
+            pq.write_table(pa.table(cols), out_dir / f"{name}.parquet")
+        return len(tables)
+    import csv
+
+    for name, cols in tables.items():
+        with open(out_dir / f"{name}.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols.keys())
+            # repr keeps every float bit for bit
+            w.writerows(zip(*(np.asarray(v).tolist() for v in cols.values()), strict=True))
+    return len(tables)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the recording commands to the harpoon-bench app."""
+    app.command("info")(info_cmd)
+    app.command("view")(view_cmd)
+    app.command("replay")(replay_cmd)
+    app.command("recover")(recover_cmd)
+    app.command("export")(export_cmd)
