@@ -276,6 +276,8 @@ def save_channels(result: Result, path: Path) -> None:
 from bench import recording_cmd  # noqa: E402
 
 recording_cmd.register(app)
+from bench import calibrate_cmd  # noqa: E402, I001
+calibrate_cmd.register(app)
 
 if __name__ == "__main__":  # pragma: no cover
     app()

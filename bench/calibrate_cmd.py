@@ -1,0 +1,374 @@
+"""harpoon-bench calibrate: fit dead-weight points, show and check calibration files."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from bench.cli import _fail, console
+from calibration import (
+    DEFAULT_MAX_AGE_DAYS,
+    CalibrationFile,
+    CalibrationFileError,
+    CalPoint,
+    FitResult,
+    PointDefaults,
+    PointsError,
+    age_warning,
+    example_points_path,
+    fit_points,
+    from_fit,
+    load_calibration,
+    read_points_csv,
+)
+from calibration.file import fit_summary
+
+calibrate_app = typer.Typer(
+    help="Calibrate the telemetry torque sensor from dead-weight steps (thesis ch. 7.2.1).",
+    no_args_is_help=True,
+)
+
+MaxAge = Annotated[
+    float,
+    typer.Option("--max-age-days", help="Warn when the calibration is older than this (days)."),
+]
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``calibrate`` command group to the application."""
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+@calibrate_app.command("fit")
+def fit_cmd(
+    points_csv: Annotated[
+        Path | None,
+        typer.Argument(help="Points CSV (columns in docs/calibration.md).", show_default=False),
+    ] = None,
+    example: Annotated[
+        bool, typer.Option("--example", help="Fit the shipped thesis Table 7.1 points.")
+    ] = False,
+    order: Annotated[
+        int, typer.Option("--order", help="Polynomial order (1 = straight line).")
+    ] = 1,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Calibration file to write [default: ./<points>.cal.json]."),
+    ] = None,
+    no_write: Annotated[
+        bool, typer.Option("--no-write", help="Report only; write no calibration file.")
+    ] = False,
+    sensor_id: Annotated[str, typer.Option("--sensor-id", help="Sensor identifier.")] = (
+        "torque-sensor"
+    ),
+    operator: Annotated[
+        str | None, typer.Option("--operator", help="Who calibrated [default: $USER].")
+    ] = None,
+    date: Annotated[
+        str | None,
+        typer.Option("--date", help="When the points were taken (ISO 8601) [default: now]."),
+    ] = None,
+    bar_length_m: Annotated[
+        float, typer.Option("--bar-length-m", help="Bar length L where the file has none (m).")
+    ] = 0.79,
+    g_mps2: Annotated[float, typer.Option("--g", help="Local g where the file has none.")] = 9.8,
+    bar_angle_deg: Annotated[
+        float, typer.Option("--bar-angle-deg", help="Bar angle where the file has none (deg).")
+    ] = 0.0,
+    u_mass_kg: Annotated[
+        float, typer.Option("--u-mass-kg", help="Standard uncertainty of each mass (kg).")
+    ] = 0.0,
+    u_bar_length_m: Annotated[
+        float, typer.Option("--u-bar-length-m", help="Standard uncertainty of L (m).")
+    ] = 0.0,
+    u_bar_angle_deg: Annotated[
+        float, typer.Option("--u-bar-angle-deg", help="Standard uncertainty of the angle (deg).")
+    ] = 0.0,
+    u_g_mps2: Annotated[
+        float, typer.Option("--u-g", help="Standard uncertainty of g (m/s2).")
+    ] = 0.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")] = False,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Draw the fit and its residuals (PNG).")
+    ] = None,
+) -> None:
+    """Fit torque against voltage, print the report and write the calibration file.
+
+    Without --order the fit is a straight line; the report says whether an F-test on a
+    quadratic term suggests order 2. Loading and unloading series (column `series`) give
+    hysteresis; two zero-torque points give the zero return.
+    """
+    if (points_csv is None) == (not example):
+        _fail("give a points CSV or --example (not both)")
+    src = example_points_path() if example else points_csv
+    assert src is not None
+    target = None if no_write else (out or Path(f"{src.stem}.cal.json"))
+    if plot is not None and plot.suffix.lower() != ".png":
+        _fail(f"--plot {plot}: the extension must be .png")
+    for opt, path in (("--out", target), ("--plot", plot)):
+        if path is not None and not path.resolve().parent.is_dir():
+            _fail(f"{opt} {path}: the folder {path.resolve().parent} does not exist")
+    created = _parse_date(date)
+    try:
+        defaults = PointDefaults(
+            bar_length_m=bar_length_m,
+            bar_angle_deg=bar_angle_deg,
+            g_mps2=g_mps2,
+            u_mass_kg=u_mass_kg,
+            u_bar_length_m=u_bar_length_m,
+            u_bar_angle_deg=u_bar_angle_deg,
+            u_g_mps2=u_g_mps2,
+        )
+        points = read_points_csv(src, defaults)
+        result = fit_points(points, order, source=str(src))
+    except PointsError as exc:
+        _fail(str(exc))
+        return
+    cal = from_fit(
+        result,
+        points,
+        sensor_id=sensor_id,
+        operator=operator or os.environ.get("USER", "unknown"),
+        created=created,
+        source="thesis Table 7.1 (shipped example)" if example else str(src),
+    )
+    if as_json:
+        typer.echo(json.dumps(_json_report(cal, result, target), indent=2))
+    else:
+        _print_fit(cal, result, points, target)
+    try:
+        if target is not None:
+            cal.save(target)
+            console.print(f"calibration {cal.id} written to {target}")
+        if plot is not None:
+            plot_fit(result, points, plot, title=f"{cal.sensor_id}: {src.name}")
+            console.print(f"plot written to {plot}")
+    except OSError as exc:
+        _fail(f"cannot write {exc.filename}: {exc.strerror}")
+
+
+@calibrate_app.command("show")
+def show_cmd(
+    cal_file: Annotated[Path, typer.Argument(help="Calibration file (.json).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the file's numbers.")] = False,
+    max_age_days: MaxAge = DEFAULT_MAX_AGE_DAYS,
+) -> None:
+    """Print a calibration file: provenance, curve, uncertainty, range and its points."""
+    cal = _load(cal_file)
+    warning = age_warning(cal, max_age_days)
+    if as_json:
+        typer.echo(
+            json.dumps({"id": cal.id, "file": str(cal_file), "age_warning": warning, **_meta(cal)})
+        )
+    else:
+        out = Console()
+        out.print(_header_table(cal, cal_file))
+        out.print(_summary_table(cal.summary, cal.order))
+    if warning:
+        console.print(f"[bold yellow]warning:[/] {warning}")
+
+
+@calibrate_app.command("check")
+def check_cmd(
+    cal_file: Annotated[Path, typer.Argument(help="Calibration file (.json).")],
+    max_age_days: MaxAge = DEFAULT_MAX_AGE_DAYS,
+) -> None:
+    """Check a calibration file: readable, content matches its id, not too old.
+
+    Exit 0 when usable, 1 when older than --max-age-days, 2 when the file is bad.
+    """
+    cal = _load(cal_file)
+    warning = age_warning(cal, max_age_days)
+    if warning:
+        console.print(f"[bold yellow]warning:[/] {warning}")
+        raise typer.Exit(1)
+    typer.echo(f"{cal_file}: {cal.id} ok (sensor {cal.sensor_id}, created {cal.created})")
+
+
+def _load(path: Path) -> CalibrationFile:
+    try:
+        return load_calibration(path)
+    except CalibrationFileError as exc:
+        _fail(str(exc))
+        raise  # unreachable: _fail exits
+
+
+def _parse_date(text: str | None) -> dt.datetime | None:
+    if text is None:
+        return None
+    try:
+        when = dt.datetime.fromisoformat(text)
+    except ValueError:
+        _fail(f"--date {text!r}: not an ISO 8601 date, e.g. 2026-03-01 or 2026-03-01T14:00")
+        raise
+    return when if when.tzinfo else when.replace(tzinfo=dt.UTC)
+
+
+def _meta(cal: CalibrationFile) -> dict[str, Any]:
+    return {
+        "sensor_id": cal.sensor_id,
+        "operator": cal.operator,
+        "created": cal.created,
+        "source": cal.source,
+        **cal.summary,
+    }
+
+
+def _json_report(cal: CalibrationFile, fit: FitResult, target: Path | None) -> dict[str, Any]:
+    return {
+        "id": cal.id,
+        "file": None if target is None else str(target),
+        **_meta(cal),
+        **fit_summary(fit),
+        "points": [p.to_dict() for p in cal.points],
+    }
+
+
+def _num(x: float, u: float | None = None, digits: int = 4) -> str:
+    if not math.isfinite(x):
+        return str(x)
+    return f"{x:.{digits}g}" + ("" if u is None else f" ± {u:.2g}")
+
+
+def _curve_text(coefficients: list[float]) -> str:
+    terms = []
+    for k in reversed(range(len(coefficients))):
+        c = coefficients[k]
+        power = "" if k == 0 else " V" if k == 1 else f" V^{k}"
+        sign = "-" if c < 0 else "+"
+        terms.append(f"{sign} {abs(c):.5g}{power}")
+    text = " ".join(terms)
+    return "T = " + (text[2:] if text.startswith("+") else "-" + text[2:]) + " (Nm)"
+
+
+def _header_table(cal: CalibrationFile, path: Path | None) -> Table:
+    table = Table(title="calibration", show_header=False)
+    table.add_column("field")
+    table.add_column("value")
+    table.add_row("id", cal.id)
+    if path is not None:
+        table.add_row("file", str(path))
+    table.add_row("sensor", cal.sensor_id)
+    table.add_row("operator", cal.operator)
+    table.add_row("created", cal.created)
+    table.add_row("points", f"{len(cal.points)} from {cal.source or '-'}")
+    return table
+
+
+def _summary_table(s: dict[str, Any], order: int) -> Table:
+    table = Table(title=f"order-{order} fit of torque against voltage")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("curve", _curve_text(s["coefficients"]))
+    for k, (c, u) in enumerate(zip(s["coefficients"], s["u_coefficients"], strict=True)):
+        unit = "Nm" if k == 0 else f"Nm/V{k if k > 1 else ''}"
+        table.add_row(f"c{k} (± u)", f"{_num(c, u, 6)} {unit}")
+    table.add_row("zero (T = 0) voltage", f"{_num(s['zero_v'], s['u_zero_v'], 5)} V")
+    table.add_row("sensitivity at zero", f"{_num(s['sensitivity_nm_per_v'], None, 5)} Nm/V")
+    table.add_row("R²", f"{s['r_squared']:.6f}")
+    table.add_row("standard error of estimate", f"{_num(s['residual_std_nm'])} Nm ({s['dof']} dof)")
+    table.add_row("full scale (applied span)", f"{_num(s['full_scale_nm'])} Nm")
+    table.add_row("non-linearity (best straight line)", f"{s['nonlinearity_pct_fs']:.3f} % FS")
+    table.add_row("max |residual| of this fit", f"{s['max_residual_pct_fs']:.3f} % FS")
+    u = s["expanded_uncertainty_k2_nm"]
+    table.add_row("U (k = 2) of a reading at zero", f"{_num(u['at_zero'], None, 3)} Nm")
+    table.add_row("U (k = 2) at full scale", f"{_num(u['at_full_scale'], None, 3)} Nm")
+    lo, hi = s["valid_range_v"]
+    table.add_row("valid voltage range", f"{lo:.4g} - {hi:.4g} V")
+    h, z, m = s["hysteresis"], s["zero_return"], s["model_choice"]
+    table.add_row(
+        "hysteresis (unloading - loading)",
+        "no unloading series"
+        if h is None
+        else f"{h['max_abs_nm']:.3g} Nm = {h['max_pct_fs']:.3f} % FS",
+    )
+    table.add_row(
+        "zero return",
+        "no second zero point"
+        if z is None
+        else f"{z['difference_v'] * 1e3:+.3g} mV = {z['difference_nm']:+.3g} Nm "
+        f"({z['pct_fs']:.3f} % FS)",
+    )
+    table.add_row(
+        "model suggestion",
+        "fewer than 4 points"
+        if m is None
+        else f"order {m['suggested_order']} ({m['reason']}); AIC {m['aic_linear']:.4g} "
+        f"linear, {m['aic_quadratic']:.4g} quadratic",
+    )
+    return table
+
+
+def _print_fit(
+    cal: CalibrationFile, fit: FitResult, points: list[CalPoint], target: Path | None
+) -> None:
+    out = Console()
+    out.print(_header_table(cal, target))
+    out.print(_summary_table(cal.summary, fit.order))
+    table = Table(title="points and residuals")
+    for col in ("line", "series", "kg", "T [Nm]", "u(T)", "V", "fit [Nm]", "resid."):
+        table.add_column(col, justify="right")
+    fitted = fit.torque_nm(list(fit.voltages_v))
+    for p, t_fit, res, u_t in zip(points, fitted, fit.residuals_nm, fit.u_torques_nm, strict=True):
+        table.add_row(
+            p.origin.rsplit(" ", 1)[-1],
+            p.series,
+            "-" if p.mass_kg is None else f"{p.mass_kg:g}",
+            f"{p.torque_nm:.4f}",
+            f"{u_t:.2g}",
+            f"{p.voltage_v:.4f}",
+            f"{float(t_fit):.4f}",
+            f"{res:+.4f}",
+        )
+    out.print(table)
+
+
+def plot_fit(fit: FitResult, points: list[CalPoint], path: Path, title: str = "") -> None:
+    """Draw the points, the fitted curve with its k = 2 band, and the residuals into a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    lo, hi = fit.valid_range_v
+    v = np.linspace(lo, hi, 200)
+    band = fit.expanded_uncertainty_nm(v)
+    fig, (top, bottom) = plt.subplots(
+        2, 1, sharex=True, figsize=(8, 7), constrained_layout=True, height_ratios=[3, 2]
+    )
+    top.plot(v, fit.torque_nm(v), color="C0", label=f"order-{fit.order} fit")
+    top.fill_between(
+        v,
+        fit.torque_nm(v) - band,
+        fit.torque_nm(v) + band,
+        color="C0",
+        alpha=0.2,
+        label="U (k = 2) of a reading",
+    )
+    bottom.fill_between(v, -band, band, color="C0", alpha=0.2)
+    bottom.axhline(0.0, color="C0", lw=1)
+    for series, marker, colour in (("loading", "o", "C1"), ("unloading", "v", "C2")):
+        idx = [i for i, p in enumerate(points) if p.series == series]
+        if not idx:
+            continue
+        vs = [fit.voltages_v[i] for i in idx]
+        top.plot(vs, [fit.torques_nm[i] for i in idx], marker, color=colour, label=series)
+        bottom.plot(vs, [fit.residuals_nm[i] for i in idx], marker, color=colour)
+    top.set_ylabel("torque [Nm]")
+    top.legend()
+    top.grid(alpha=0.3)
+    top.set_title(title)
+    bottom.set_xlabel("telemetry voltage [V]")
+    bottom.set_ylabel("residual [Nm]")
+    bottom.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
