@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -116,11 +117,15 @@ class _Tracker:
         if n == 0:
             return
         gap = 1.5 * self.period_ns
-        if self.last_t_ns is not None and t_ns[0] - self.last_t_ns > gap:
+        first = int(t_ns[0])
+        if self.last_t_ns is not None and first - self.last_t_ns > gap:
             self.dropouts += 1
-        if n > 1:
+        last = int(t_ns[-1])
+        # Cheap test first (this runs every tick): with the other intervals nominal, a
+        # gap of 1.5 periods makes the block at least half a period longer than nominal.
+        if n > 1 and last - first > (n - 1 + 0.4) * self.period_ns:
             self.dropouts += int(np.count_nonzero(np.diff(t_ns) > gap))
-        self.last_t_ns = int(t_ns[-1])
+        self.last_t_ns = last
         self.samples += n
 
     def health(self, now_ns: int) -> SignalHealth:
@@ -310,32 +315,31 @@ class Encoder(ABC):
         self._now_ns = now_ns
         self._trk = _Tracker(round(sample_period_s * 1e9), round(stale_after_s * 1e9))
         self._window_ns = round(speed_window_s * 1e9)
-        self._hist_t = np.zeros(0, dtype=np.int64)
-        self._hist_c = np.zeros(0, dtype=np.int64)
+        self._hist: deque[tuple[int, int]] = deque()
 
     def read(self) -> Block:
         """Cumulative counts that arrived since the last read (values are whole numbers)."""
         t, c = self._read_counts()
         if t.shape[0]:
-            prev_t = self._hist_t[-1:] if self._hist_t.shape[0] else t[:0]
-            prev_c = self._hist_c[-1:] if self._hist_c.shape[0] else c[:0]
-            tt = np.concatenate((prev_t, t))
-            cc = np.concatenate((prev_c, c))
-            if tt.shape[0] > 1:
-                dt = np.diff(tt) * 1e-9
-                jump = np.abs(np.diff(cc))
-                self._trk.glitches += int(np.count_nonzero(jump > ENCODER_MAX_COUNT_RATE * dt + 2))
+            hist = self._hist
+            prev = hist[-1] if hist else None
+            for ti, ci in zip(t.tolist(), c.tolist(), strict=True):
+                if prev is not None:
+                    dt = (ti - prev[0]) * 1e-9
+                    if abs(ci - prev[1]) > ENCODER_MAX_COUNT_RATE * dt + 2:
+                        self._trk.glitches += 1
+                prev = (ti, ci)
+                hist.append(prev)
+            t_last = hist[-1][0]
+            while hist[0][0] < t_last - self._window_ns:
+                hist.popleft()
             self._trk.update(t)
-            ht = np.concatenate((self._hist_t, t))
-            hc = np.concatenate((self._hist_c, c))
-            keep = ht >= ht[-1] - self._window_ns
-            self._hist_t, self._hist_c = ht[keep], hc[keep]
         return Block(t, c.astype(np.float64))
 
     @property
     def counts(self) -> int:
         """The last count read (0 before any)."""
-        return int(self._hist_c[-1]) if self._hist_c.shape[0] else 0
+        return self._hist[-1][1] if self._hist else 0
 
     @property
     def angle_rad(self) -> float:
@@ -345,10 +349,11 @@ class Encoder(ABC):
     @property
     def speed_rad_s(self) -> float:
         """Speed from counts over the window; NaN before two samples."""
-        if self._hist_t.shape[0] < 2:
+        if len(self._hist) < 2:
             return math.nan
-        dt = (self._hist_t[-1] - self._hist_t[0]) * 1e-9
-        dc = float(self._hist_c[-1] - self._hist_c[0])
+        (t0, c0), (t1, c1) = self._hist[0], self._hist[-1]
+        dt = (t1 - t0) * 1e-9
+        dc = float(c1 - c0)
         return dc / self.counts_per_rev * 2.0 * math.pi / dt
 
     @property
@@ -403,14 +408,18 @@ class TorqueSensor(ABC):
         v = self._read_voltage()
         lo, hi = self._cal.valid_range_v
         x = v.values
-        ok = (x >= lo) & (x <= hi)
+        n = x.shape[0]
         torque = self._cal.torque_nm(x)
-        n_bad = x.shape[0] - int(np.count_nonzero(ok))
-        if n_bad:
+        if n and lo <= x.min() and x.max() <= hi:
+            ok = np.ones(n, dtype=np.bool_)
+            self._trk.out_of_range = False
+        else:
+            ok = (x >= lo) & (x <= hi)
+            n_bad = n - int(np.count_nonzero(ok))
             torque = np.where(ok, torque, np.nan)
             self._trk.out_of_range_count += n_bad
-        if x.shape[0]:
-            self._trk.out_of_range = n_bad > 0
+            if n:
+                self._trk.out_of_range = n_bad > 0
         self._trk.update(v.t_ns)
         return TorqueBlock(v, torque, ok, self._cal.id)
 

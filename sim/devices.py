@@ -1,0 +1,415 @@
+"""Simulated devices: the driver interfaces with the Plant as the hardware.
+
+One ``SimHardware`` owns the Plant and advances it by exactly one bench tick per
+``tick()`` (the bench's virtual clock calls it); the devices read what the tick left
+behind and command the Plant before the next one. Deterministic for a seed: every
+device draws its noise from its own child of one ``numpy.random.SeedSequence``, so the
+order in which devices are read does not change another device's numbers.
+
+The protocol emulators (sim/emulators/) put these same devices behind a wire.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+
+import numpy as np
+
+from calibration.transfer import Calibration
+from drivers.base import (
+    ENCODER_CPR,
+    Block,
+    Encoder,
+    IntArray,
+    MotorSpeedController,
+    MotorStatus,
+    PneumaticValve,
+    TorqueSensor,
+    ValveState,
+)
+from sim.simulate import Plant, PlantOutputs
+
+RPM = 30.0 / math.pi  # rad/s -> rpm
+
+# Valve timing (rig facts: 20-100 ms from the command to the sleeve moving). See
+# docs/drivers.md: 30 ms dead time (valve spool shift) then a 10 ms first-order rise of
+# the cylinder force (chamber fill), so the sleeve starts moving about 35 ms after the
+# command: the lower part of the range, for a short-lined cylinder at nominal pressure.
+VALVE_DELAY_S = 0.030
+VALVE_RISE_S = 0.010
+TELEMETRY_NOISE_V = 0.002  # assumed: 2 mV rms on the receiver output (~0.05 Nm)
+MAX_SPEED_RPM = 9000.0  # below the encoder's ~9375 rpm electrical limit
+
+
+class SimHardware:
+    """The Plant as the rig's hardware, advanced one bench tick at a time.
+
+    Keeps a history of the per-tick outputs the sensors sample (times, sensor torque,
+    encoder angle) so that a sensor read every few ticks still gets every sample.
+    """
+
+    def __init__(
+        self,
+        plant: Plant,
+        *,
+        tick_s: float = 1e-3,
+        seed: int = 0,
+        history_ticks: int = 8192,
+    ) -> None:
+        if not (tick_s > 0 and math.isfinite(tick_s)):
+            raise ValueError(f"tick_s = {tick_s!r}: must be a positive number of seconds")
+        self.plant = plant
+        self.tick_s = float(tick_s)
+        self.tick_ns = round(tick_s * 1e9)
+        self.seed = seed
+        self._seeds = np.random.SeedSequence(seed)
+        self.lock = threading.RLock()  # emulator threads command devices between ticks
+        self.ticks = 0
+        self.out: PlantOutputs = plant.outputs()
+        self._before: list[Callable[[int], None]] = []
+        self._after: list[Callable[[int], None]] = []
+        self._cap = max(64, history_ticks)
+        self._base = 0  # tick number of row 0 of the history
+        self._n = 0
+        self._t = np.zeros(self._cap, dtype=np.int64)
+        self._torque = np.zeros(self._cap)
+        self._angle = np.zeros(self._cap)
+        self._record()
+
+    @property
+    def t_ns(self) -> int:
+        """Hardware time: ticks so far times the tick (integer, no drift)."""
+        return self.ticks * self.tick_ns
+
+    def now_ns(self) -> int:
+        """Hardware time as the drivers' time source."""
+        return self.ticks * self.tick_ns
+
+    def rng(self) -> np.random.Generator:
+        """A generator of its own for one device (next child of the seed)."""
+        return np.random.default_rng(self._seeds.spawn(1)[0])
+
+    def before_tick(self, fn: Callable[[int], None]) -> None:
+        """Call fn(t_ns) before each step: devices put their commands on the Plant."""
+        self._before.append(fn)
+
+    def after_tick(self, fn: Callable[[int], None]) -> None:
+        """Call fn(t_ns) after each step: emulators send what the tick produced."""
+        self._after.append(fn)
+
+    def tick(self) -> None:
+        """Advance the Plant by exactly one tick."""
+        with self.lock:
+            t = self.t_ns
+            for fn in self._before:
+                fn(t)
+            self.out = self.plant.step(self.tick_s)
+            self.ticks += 1
+            self._record()
+            t = self.t_ns
+            for fn in self._after:
+                fn(t)
+
+    def _record(self) -> None:
+        if self._n == self._cap:
+            # Drop the older half; a sensor that lags further loses those ticks (a dropout).
+            half = self._cap // 2
+            for a in (self._t, self._torque, self._angle):
+                a[: self._cap - half] = a[half:]
+            self._base += half
+            self._n -= half
+        i = self._n
+        out = self.out
+        self._t[i] = self.ticks * self.tick_ns
+        self._torque[i] = out.sensor_torque_nm
+        self._angle[i] = out.encoder_angle_rad
+        self._n += 1
+
+    def history(self, since_tick: int) -> slice:
+        """History rows from since_tick (or the oldest held) to now."""
+        return slice(max(since_tick, self._base) - self._base, self._n)
+
+    @property
+    def hist_t(self) -> IntArray:
+        """Tick times of the history rows."""
+        return self._t
+
+    @property
+    def hist_torque(self) -> np.ndarray:
+        """Sensor-shaft torque of the history rows."""
+        return self._torque
+
+    @property
+    def hist_angle(self) -> np.ndarray:
+        """Encoder-shaft angle of the history rows."""
+        return self._angle
+
+    def row(self, tick: int) -> int:
+        """History row of a tick (must be held)."""
+        return tick - self._base
+
+
+class SimMotorSpeedController(MotorSpeedController):
+    """The Plant's own speed loop behind a drive with a setpoint ramp, enable and faults.
+
+    Disabled is torque mode at 0 Nm (the motor coasts). A fault disables the drive and
+    latches until reset_fault().
+    """
+
+    def __init__(
+        self,
+        hw: SimHardware,
+        name: str = "motor",
+        *,
+        ramp_rpm_per_s: float = 2000.0,
+        max_speed_rpm: float = MAX_SPEED_RPM,
+    ) -> None:
+        top = hw.plant.params.control.torque_limit_nm
+        super().__init__(name, max_speed_rpm=max_speed_rpm, max_torque_nm=top)
+        if not ramp_rpm_per_s > 0:
+            raise ValueError(f"{name}: ramp_rpm_per_s = {ramp_rpm_per_s!r}: must be > 0")
+        self._hw = hw
+        self._step_rpm = ramp_rpm_per_s * hw.tick_s
+        self._enabled = False
+        self._fault_code = 0
+        self._ramp_rpm = 0.0
+        self._target_rpm = 0.0
+        with hw.lock:
+            hw.plant.command(motor_torque_nm=0.0)
+        hw.before_tick(self._on_tick)
+
+    def inject_fault(self, code: int = 0x2310) -> None:
+        """Trip the drive (default code: CiA 402 continuous over-current)."""
+        with self._hw.lock:
+            self._fault_code = code or 0x1000
+            self._enabled = False
+            self._hw.plant.command(motor_torque_nm=0.0)
+
+    def _on_tick(self, t_ns: int) -> None:
+        if not self._enabled or self._ramp_rpm == self._target_rpm:
+            return
+        d = self._target_rpm - self._ramp_rpm
+        self._ramp_rpm = (
+            self._target_rpm
+            if abs(d) <= self._step_rpm
+            else (self._ramp_rpm + math.copysign(self._step_rpm, d))
+        )
+        self._hw.plant.command(motor_speed_rpm=self._ramp_rpm)
+
+    def _enable(self) -> None:
+        with self._hw.lock:
+            if self._enabled:
+                return
+            self._ramp_rpm = self._hw.out.motor_rad_s * RPM  # bumpless: start where it is
+            self._enabled = True
+            self._hw.plant.command(motor_speed_rpm=self._ramp_rpm)
+
+    def _disable(self) -> None:
+        with self._hw.lock:
+            self._enabled = False
+            self._hw.plant.command(motor_torque_nm=0.0)
+
+    def _set_speed(self, speed_rpm: float) -> None:
+        self._target_rpm = speed_rpm
+
+    def _set_torque_limit(self, torque_nm: float) -> None:
+        with self._hw.lock:
+            self._hw.plant.command(torque_limit_nm=torque_nm)
+
+    def _read(self) -> MotorStatus:
+        out = self._hw.out
+        return MotorStatus(
+            t_ns=self._hw.t_ns,
+            enabled=self._enabled,
+            fault=self._fault_code != 0,
+            fault_code=self._fault_code,
+            speed_rpm=out.motor_rad_s * RPM,
+            torque_nm=out.motor_torque_nm if self._enabled else 0.0,
+        )
+
+    def _reset_fault(self) -> None:
+        self._fault_code = 0
+
+
+_FORCE = {ValveState.ENGAGE: 1.0, ValveState.RELEASE: -1.0, ValveState.VENT: 0.0}
+
+
+def sensed_valve_state(force: float) -> ValveState | None:
+    """The pressure switches' view of a force fraction; None while in between."""
+    if force > 0.5:
+        return ValveState.ENGAGE
+    if force < -0.5:
+        return ValveState.RELEASE
+    if abs(force) < 0.05:
+        return ValveState.VENT
+    return None
+
+
+class SimPneumaticValve(PneumaticValve):
+    """Command -> dead time -> cylinder force rising (first order) to ±F_a or to 0.
+
+    A stuck valve ignores commands: the force stays where it is.
+    """
+
+    def __init__(
+        self,
+        hw: SimHardware,
+        name: str = "valve",
+        *,
+        delay_s: float = VALVE_DELAY_S,
+        rise_s: float = VALVE_RISE_S,
+    ) -> None:
+        super().__init__(name)
+        if not (delay_s >= 0 and rise_s > 0):
+            raise ValueError(f"{name}: delay_s >= 0 and rise_s > 0 (got {delay_s!r}, {rise_s!r})")
+        self._hw = hw
+        self._delay_ns = round(delay_s * 1e9)
+        self._decay = math.exp(-hw.tick_s / rise_s)
+        self._force = hw.out.shift_force
+        self._target = self._force
+        self._pending: tuple[float, int] | None = None
+        self.stuck = False
+        s = sensed_valve_state(self._force)
+        self._commanded = s if s is not None else ValveState.VENT
+        hw.before_tick(self._on_tick)
+
+    def _apply(self, state: ValveState) -> None:
+        if self.stuck:
+            return
+        with self._hw.lock:
+            self._pending = (_FORCE[state], self._hw.t_ns + self._delay_ns)
+
+    def _on_tick(self, t_ns: int) -> None:
+        if self._pending is not None and t_ns >= self._pending[1]:
+            self._target = self._pending[0]
+            self._pending = None
+        if self._force == self._target:
+            return
+        f = self._target + (self._force - self._target) * self._decay
+        if abs(f - self._target) < 0.01:
+            f = self._target
+        self._force = f
+        self._hw.plant.command(shift_force=f)
+
+    def _sensed(self) -> ValveState | None:
+        return sensed_valve_state(self._hw.out.shift_force)
+
+
+class SimEncoder(Encoder):
+    """1024 ppr x4 quadrature counts of the Plant's encoder shaft, one sample per tick.
+
+    inject_glitch(n) adds n spurious counts from the next sample on (a burst of noise
+    pulses the counter took as edges).
+    """
+
+    def __init__(self, hw: SimHardware, name: str = "encoder", **kw: float) -> None:
+        super().__init__(name, hw.now_ns, sample_period_s=hw.tick_s, **kw)  # type: ignore[arg-type]
+        self._hw = hw
+        self._next_tick = hw.ticks + 1
+        self._offset = 0
+        self._scale = ENCODER_CPR / (2.0 * math.pi)
+
+    def inject_glitch(self, counts: int = 500) -> None:
+        """Add counts spurious edges from the next sample on."""
+        self._offset += int(counts)
+
+    def _read_counts(self) -> tuple[IntArray, IntArray]:
+        rows = self._hw.history(self._next_tick)
+        self._next_tick = self._hw.ticks + 1
+        t = self._hw.hist_t[rows].copy()
+        c = np.floor(self._hw.hist_angle[rows] * self._scale).astype(np.int64)
+        if self._offset:
+            c += self._offset
+        return t, c
+
+
+class SimTorqueSensor(TorqueSensor):
+    """Telemetry voltage from the Plant's sensor-shaft torque through the inverse calibration.
+
+    10 kHz samples (by default), interpolated linearly within each tick, plus Gaussian
+    noise. inject_dropout(duration_s) drops the samples of a stretch of time, as a
+    telemetry link that loses its carrier.
+    """
+
+    def __init__(
+        self,
+        hw: SimHardware,
+        calibration: Calibration,
+        name: str = "torque",
+        *,
+        sample_rate_hz: float = 10_000.0,
+        noise_v: float = TELEMETRY_NOISE_V,
+        stale_after_s: float = 0.01,
+        offset_v: float = 0.0,
+    ) -> None:
+        super().__init__(
+            name, calibration, hw.now_ns, sample_rate_hz=sample_rate_hz, stale_after_s=stale_after_s
+        )
+        per_tick = hw.tick_s * sample_rate_hz
+        if abs(per_tick - round(per_tick)) > 1e-9 or round(per_tick) < 1:
+            raise ValueError(
+                f"{name}: sample_rate_hz = {sample_rate_hz!r}: must give a whole number of "
+                f"samples per {hw.tick_s:g} s tick"
+            )
+        self._hw = hw
+        self._k = round(per_tick)
+        self._frac = np.arange(1, self._k + 1) / self._k
+        self._dt_ns = np.arange(1 - self._k, 1) * (hw.tick_ns // self._k)
+        self._noise_v = noise_v
+        self._rng = hw.rng()
+        self._pool = np.zeros(0)
+        self._pool_i = 0
+        self._true_cal = calibration  # what the simulated sensor really does
+        self._next_tick = hw.ticks + 1
+        self._dropouts: list[tuple[int, int]] = []
+        self.offset_v = offset_v  # a zero drift, for tests of out-of-range flags
+
+    def _noise(self, n: int) -> np.ndarray:
+        # Drawn in chunks: one call per tick for ten numbers costs more than the numbers.
+        if self._pool_i + n > self._pool.shape[0]:
+            self._pool = self._rng.normal(0.0, self._noise_v, max(4096, n))
+            self._pool_i = 0
+        i = self._pool_i
+        self._pool_i = i + n
+        return self._pool[i : i + n]
+
+    def inject_dropout(self, duration_s: float) -> None:
+        """Lose the telemetry from now for duration_s."""
+        t0 = self._hw.t_ns
+        self._dropouts.append((t0, t0 + round(duration_s * 1e9)))
+
+    def sample_voltage(self) -> Block:
+        """The receiver output since the last call (what an ADC would see)."""
+        hw = self._hw
+        rows = hw.history(self._next_tick)
+        self._next_tick = hw.ticks + 1
+        cur = hw.hist_torque[rows]
+        n = cur.shape[0]
+        if n == 0:
+            return Block.empty()
+        r0 = rows.start - 1
+        prev = hw.hist_torque[r0 : r0 + n] if r0 >= 0 else np.concatenate(([cur[0]], cur[:-1]))
+        if n == 1:  # the every-tick case, with fewer array operations
+            p0 = float(prev[0])
+            torque = p0 + (float(cur[0]) - p0) * self._frac
+            t = self._dt_ns + int(hw.hist_t[rows.start])
+        else:
+            torque = (prev[:, None] + (cur - prev)[:, None] * self._frac).ravel()
+            t = (hw.hist_t[rows][:, None] + self._dt_ns).ravel()
+        v = self._true_cal.voltage_v(torque)
+        if self._noise_v:
+            v += self._noise(v.shape[0])
+        if self.offset_v:
+            v = v + self.offset_v
+        if self._dropouts:
+            keep = np.ones(t.shape[0], dtype=bool)
+            for a, b in self._dropouts:
+                keep &= (t < a) | (t >= b)
+            t, v = t[keep], v[keep]
+            self._dropouts = [(a, b) for a, b in self._dropouts if b > hw.t_ns]
+        return Block(t, v)
+
+    def _read_voltage(self) -> Block:
+        return self.sample_voltage()
