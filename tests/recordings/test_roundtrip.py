@@ -1,0 +1,157 @@
+"""Recorder and reader: a run comes back exactly, with its status, provenance and files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from recordings import (
+    Event,
+    EventKind,
+    Metadata,
+    Recorder,
+    RecordingError,
+    ResultRow,
+    RunState,
+    RunStatus,
+    SignalBlock,
+    read,
+)
+from tests.recordings.helpers import expected_channels, stream, write_run
+
+
+def test_every_channel_event_and_result_comes_back_bit_for_bit(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    samples = write_run(path)
+    rec = read(path)
+    assert rec.finished
+    assert rec.status.state is RunState.completed
+    assert rec.problems == []
+    got = {c.topic: c for c in rec.channels()}
+    want = expected_channels(samples)
+    assert (
+        set(got)
+        == set(want)
+        == {
+            "/signals/torque_nm",
+            "/signals/motor_speed_rpm",
+            "/plant/sleeve_travel_mm",
+        }
+    )
+    for topic, block in want.items():
+        assert got[topic] == block, topic  # SignalBlock equality compares the bytes
+        assert got[topic].t_ns.dtype == np.int64 and got[topic].values.dtype == np.float64
+    assert rec.signals["torque_nm"].unit == "Nm"
+    assert rec.plant["sleeve_travel_mm"].plant
+    assert rec.events == [s for s in samples if isinstance(s, Event)]
+    assert rec.results == [s for s in samples if isinstance(s, ResultRow)]
+    assert rec.results[0].passed is False
+    assert rec.results[0].units["torque_peak_nm"] == "Nm"
+
+
+def test_metadata_attachments_and_status_history(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    write_run(path, status=RunStatus(RunState.tripped, "torque_nm above trip level 300 Nm"))
+    rec = read(path)
+    m = rec.metadata
+    assert (m.rig_file, m.sequence_file, m.calibration, m.backend, m.seed) == (
+        "rigs/sim.toml",
+        "seq/sweep.toml",
+        "cal-1234",
+        "sim",
+        7,
+    )
+    assert m.model_parameters == '{"k_rg": 2500}'
+    assert m.extra == {"operator": "tester"}
+    assert m.software_version and m.host and m.start_time_ns > 0
+    assert rec.attachments["rig.toml"].data == b"[motor]\nbackend = 'sim'\n"
+    assert rec.attachments["rig.toml"].media_type == "application/toml"
+    assert [s.state for s in rec.statuses] == [RunState.running, RunState.tripped]
+    assert rec.status.reason == "torque_nm above trip level 300 Nm"
+    assert rec.status.t_ns == 600 * 1_000_000  # the last sample's time, set by the recorder
+
+
+def test_blocks_are_about_100_ms_and_the_mcap_library_reads_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    write_run(path)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.id: c.topic for c in summary.channels.values()}
+        counts = {topics[k]: n for k, n in summary.statistics.channel_message_counts.items()}
+        units = {c.topic: c.metadata.get("unit") for c in summary.channels.values()}
+        assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
+    # 0.6 s of data in blocks of 100 ms: 6 messages a channel, cut at the flush timer at most
+    # once more per flush (every 0.2 s here); never one message per tick.
+    assert 6 <= counts["/signals/torque_nm"] <= 12
+    assert units["/signals/torque_nm"] == "Nm"
+    assert units["/plant/sleeve_travel_mm"] == "mm"
+
+
+def test_an_exception_in_the_with_block_records_crashed(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with pytest.raises(ZeroDivisionError), Recorder(path, Metadata()) as rec:
+        rec(SignalBlock("x", "V", np.array([5]), np.array([1.0])))
+        _ = 1 / 0
+    got = read(path)
+    assert got.finished
+    assert got.status.state is RunState.crashed
+    assert "ZeroDivisionError" in got.status.reason
+
+
+def test_a_declared_channel_without_samples_is_listed_empty(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with Recorder(path, Metadata()) as rec:
+        rec.declare("valve_state", "1")
+        rec(Event(0, EventKind.info, "start"))
+    got = read(path)
+    assert len(got.signals["valve_state"]) == 0
+    assert got.signals["valve_state"].unit == "1"
+    assert any("valve_state" in p for p in got.problems)
+
+
+def test_a_unit_change_mid_run_fails_loudly(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "run.mcap", Metadata()).start()
+    rec(SignalBlock("speed", "rpm", np.array([1]), np.array([1.0])))
+    rec(SignalBlock("speed", "rad/s", np.array([2]), np.array([1.0])))
+    with pytest.raises(RecordingError, match="unit changed"):
+        rec.close()
+
+
+def test_recorder_rejects_bad_settings_and_use_after_close(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="flush_interval_s"):
+        Recorder(tmp_path / "a.mcap", Metadata(), flush_interval_s=5.0)
+    rec = Recorder(tmp_path / "a.mcap", Metadata()).start()
+    with pytest.raises(ValueError, match="running"):
+        rec.close(RunStatus(RunState.running))
+    rec2 = Recorder(tmp_path / "b.mcap", Metadata())
+    with pytest.raises(RecordingError, match="not started"):
+        rec2(Event(0, EventKind.info, "x"))
+    with Recorder(tmp_path / "c.mcap", Metadata()) as rec3:
+        pass
+    with pytest.raises(RecordingError, match="closed"):
+        rec3(Event(0, EventKind.info, "x"))
+    with (
+        pytest.raises(ValueError, match="t_ns < 0"),
+        Recorder(tmp_path / "d.mcap", Metadata()) as r,
+    ):
+        r(SignalBlock("x", "V", np.array([-1]), np.array([1.0])))
+
+
+def test_signal_block_validates_its_arrays() -> None:
+    with pytest.raises(ValueError, match="one length"):
+        SignalBlock("x", "V", np.arange(3), np.arange(2.0))
+    with pytest.raises(TypeError, match="integer nanoseconds"):
+        SignalBlock("x", "V", np.array([0.5]), np.array([1.0]))
+    with pytest.raises(ValueError, match="not starting with"):
+        SignalBlock("/x", "V", np.arange(1), np.arange(1.0))
+    assert SignalBlock("x", "V", np.array([1, 2]), np.array([1, 2])).values.dtype == np.float64
+
+
+def test_stream_helper_is_what_the_tests_think() -> None:
+    s = stream(0.01)
+    assert sum(isinstance(x, SignalBlock) for x in s) == 30

@@ -1,0 +1,112 @@
+"""Schema encoding, the documented .proto, replay order and pacing, Rerun export."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from recordings import Event, RecordingError, ResultRow, SignalBlock, read, replay, schema
+from tests.recordings.helpers import expected_channels, write_run
+
+DOC = Path(__file__).resolve().parents[2] / "docs" / "recording-format.md"
+
+
+@given(
+    arrays(np.int64, st.integers(0, 50)),
+    st.text(max_size=8),
+    st.text(max_size=4),
+)
+def test_hand_encoding_is_what_protobuf_writes_and_reads(
+    t: np.ndarray, channel: str, unit: str
+) -> None:
+    v = np.frombuffer(np.random.default_rng(0).bytes(8 * len(t)), np.float64)
+    data = schema.encode_signal_block(channel, unit, t, v)
+    cls = schema.CLASSES["SignalBlock"]
+    msg = cls(channel=channel, unit=unit, t_ns=t.tolist(), values=v.tolist())
+    assert data == msg.SerializeToString()
+    got = schema.decode_signal_block(data)
+    assert got[:2] == (channel, unit)
+    assert np.array_equal(got[2], t) and got[3].tobytes() == v.tobytes()
+
+
+def test_unusual_but_valid_protobuf_decodes_through_the_fallback() -> None:
+    cls = schema.CLASSES["SignalBlock"]
+    a = cls(channel="x", t_ns=[1], values=[2.0]).SerializeToString()
+    b = cls(t_ns=[3], values=[4.0]).SerializeToString()
+    # two pieces of the repeated fields: protobuf concatenates them
+    _, _, t, v = schema.decode_signal_block(a + b)
+    assert t.tolist() == [1, 3] and v.tolist() == [2.0, 4.0]
+
+
+def test_the_documented_proto_matches_the_schema() -> None:
+    text = DOC.read_text()
+    block = text.split("```proto\n", 1)[1].split("```", 1)[0]
+    assert block == schema.proto_text()
+
+
+def test_replay_yields_the_recorded_stream_in_time_order(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    samples = write_run(path)
+    out = list(replay(path))
+    times = [s.t_ns[-1] if isinstance(s, SignalBlock) else s.t_ns for s in out]
+    assert times == sorted(times)
+    assert [s for s in out if isinstance(s, Event)] == [s for s in samples if isinstance(s, Event)]
+    assert [s for s in out if isinstance(s, ResultRow)] == [
+        s for s in samples if isinstance(s, ResultRow)
+    ]
+    blocks = [s for s in out if isinstance(s, SignalBlock)]
+    assert all(0 < s.t_ns[-1] - s.t_ns[0] < 100_000_000 for s in blocks if s.channel == "torque_nm")
+    # the blocks, put together, are the run
+    assert expected_channels(blocks) == expected_channels(samples)
+
+
+def test_replay_paces_at_the_recorded_rate(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    write_run(path)
+    now = [0.0]
+
+    def sleep(dt: float) -> None:
+        now[0] += dt
+
+    list(replay(path, realtime=True, speed=2.0, sleep=sleep, clock=lambda: now[0]))
+    rec = read(path)
+    assert now[0] == pytest.approx(rec.duration_s / 2.0, abs=0.1)
+
+
+def test_rrd_export_opens_with_rerun_and_holds_every_entity(tmp_path: Path) -> None:
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from recordings.rerun_export import export_rrd
+
+    path = tmp_path / "run.mcap"
+    write_run(path)
+    rec = read(path)
+    rows = export_rrd(rec, tmp_path / "run.rrd")
+    reader = RrdReader(tmp_path / "run.rrd")
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    found: dict[str, int] = {}
+    for chunk in reader.stream():
+        if not chunk.is_static:
+            found[chunk.entity_path] = found.get(chunk.entity_path, 0) + chunk.num_rows
+    assert found["/torques/torque_nm"] == len(rec.signals["torque_nm"]) == 6000
+    assert found["/speeds/motor_speed_rpm"] == 600
+    assert found["/travel/plant/sleeve_travel_mm"] == 600
+    assert found["/states/stage"] == 6
+    assert found["/log"] == len(rec.events)
+    assert found["/results/values/torque_peak_nm"] == 1
+    assert {k: v for k, v in rows.items() if k != "/results/table"} == found
+
+
+def test_without_rerun_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    from recordings import rerun_export
+
+    monkeypatch.setitem(sys.modules, "rerun", None)
+    with pytest.raises(RecordingError, match=r'pip install "harpoon-bench\[viewer\]"'):
+        rerun_export.require_rerun()
