@@ -81,7 +81,7 @@ def test_edited_file_is_refused(tmp_path: Path) -> None:
         (lambda d: d["points"][0].update(mass_kg=-1.0), "negative"),
     ],
 )
-def test_bad_files_name_the_field(tmp_path: Path, edit, message: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_files_name_the_field(tmp_path: Path, edit, message: str) -> None:
     data = json.loads(make().to_json())
     edit(data)
     path = tmp_path / "bad.json"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ TAU_S = 0.3  # the bar swings down to rest
 
 
 def stream(
-    masses: list[float], step_s: float = 4.0, seed: int = 0, swing_v: float = 0.05
+    masses: Sequence[float], step_s: float = 4.0, seed: int = 0, swing_v: float = 0.05
 ) -> tuple[np.ndarray, np.ndarray, list[Step]]:
     """Samples of a sensor stepped through the masses, each step settling exponentially."""
     rng = np.random.default_rng(seed)

@@ -1,0 +1,133 @@
+"""harpoon-bench calibrate: fit, show, check; JSON, plot, files and bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bench.cli import app
+from calibration import example_points_path, load_calibration
+
+runner = CliRunner()
+
+
+def test_fit_example_json_has_the_table_7_1_numbers(tmp_path: Path) -> None:
+    out = tmp_path / "cal.json"
+    res = runner.invoke(app, ["calibrate", "fit", "--example", "--json", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    c0, c1 = data["coefficients"]
+    assert c1 == pytest.approx(25.245, abs=0.01) and c0 == pytest.approx(-50.33, abs=0.01)
+    assert data["zero_v"] == pytest.approx(1.994, abs=0.001)
+    assert data["r_squared"] > 0.9997
+    assert len(data["residuals_nm"]) == 7 and len(data["points"]) == 7
+    assert data["model_choice"]["suggested_order"] == 2
+    assert data["hysteresis"] is None and data["zero_return"] is None
+    assert data["file"] == str(out)
+    cal = load_calibration(out)
+    assert cal.id == data["id"]
+    assert cal.source.startswith("thesis Table 7.1")
+
+
+def test_fit_prints_the_report_and_writes_the_default_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(
+        app, ["calibrate", "fit", str(example_points_path()), "--operator", "me", "--order", "2"]
+    )
+    assert res.exit_code == 0, res.output
+    for text in ("order-2 fit", "standard error of estimate", "non-linearity", "U (k = 2)"):
+        assert text in res.stdout
+    cal = load_calibration(tmp_path / "table-7-1.cal.json")
+    assert cal.order == 2 and cal.operator == "me"
+
+
+def test_fit_plot(tmp_path: Path) -> None:
+    png = tmp_path / "fit.png"
+    res = runner.invoke(app, ["calibrate", "fit", "--example", "--no-write", "--plot", str(png)])
+    assert res.exit_code == 0, res.output
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_fit_with_reference_uncertainties_widens_the_reading_uncertainty() -> None:
+    base = ["calibrate", "fit", "--example", "--no-write", "--json"]
+    plain = json.loads(runner.invoke(app, base).stdout)
+    wider = json.loads(
+        runner.invoke(app, [*base, "--u-bar-length-m", "0.002", "--u-mass-kg", "0.005"]).stdout
+    )
+    key = "expanded_uncertainty_k2_nm"
+    assert wider[key]["at_full_scale"] > plain[key]["at_full_scale"]
+    assert wider["coefficients"] == plain["coefficients"]
+
+
+def test_show_and_check(tmp_path: Path) -> None:
+    out = tmp_path / "cal.json"
+    args = ["calibrate", "fit", "--example", "--out", str(out), "--date", "2020-01-01"]
+    assert runner.invoke(app, args).exit_code == 0
+    shown = runner.invoke(app, ["calibrate", "show", str(out)])
+    assert shown.exit_code == 0, shown.output
+    assert load_calibration(out).id in shown.stdout and "25.245" in shown.stdout
+    assert "days old" in shown.stderr  # made in 2020: older than the default 365 days
+    as_json = json.loads(runner.invoke(app, ["calibrate", "show", str(out), "--json"]).stdout)
+    assert as_json["age_warning"] and as_json["coefficients"][1] == pytest.approx(25.245, abs=0.01)
+    old = runner.invoke(app, ["calibrate", "check", str(out)])
+    assert old.exit_code == 1 and "recalibrate" in old.stderr
+    ok = runner.invoke(app, ["calibrate", "check", str(out), "--max-age-days", "1e6"])
+    assert ok.exit_code == 0 and "ok" in ok.stdout
+
+
+@pytest.mark.parametrize(
+    ("csv", "message"),
+    [
+        ("mass_kg,voltage_v\n0,2.0\n1,2.3\n", "needs at least 3"),
+        ("mass_kg,voltage_v\n0,2.0\n1,\n2,2.6\n", "row 3, column voltage_v: empty"),
+        ("mass_kg,voltage_v\n0,2.0\n1,nan\n2,2.6\n", "row 3, column voltage_v"),
+        ("mass_kg,voltage_v\n0,2.0\n1,2.3\n2,2.3\n", "row 4: voltage 2.3 V also at"),
+        ("mass_kg,voltage_v\n0,2.0\n-1,2.3\n2,2.6\n", "row 3, column mass_kg: -1 is negative"),
+        ("mass_kg,voltage_v,bar_angle_deg\n0,2,0\n1,2.3,95\n2,2.6,0\n", "bar_angle_deg: 95"),
+        ("mass_kg,voltage_v\n0,2.0\n1,2.3\n2,2.2\n3,2.9\n", "row 4: non-monotonic"),
+    ],
+)
+def test_bad_points_exit_2_and_write_nothing(tmp_path: Path, csv: str, message: str) -> None:
+    points = tmp_path / "p.csv"
+    points.write_text(csv)
+    out = tmp_path / "cal.json"
+    res = runner.invoke(app, ["calibrate", "fit", str(points), "--out", str(out)])
+    assert res.exit_code == 2
+    assert message in " ".join(res.stderr.split())
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["calibrate", "fit"], "give a points CSV or --example"),
+        (["calibrate", "fit", "x.csv", "--example"], "give a points CSV or --example"),
+        (["calibrate", "fit", "missing.csv"], "cannot read"),
+        (["calibrate", "fit", "--example", "--plot", "a.pdf"], "must be .png"),
+        (["calibrate", "fit", "--example", "--out", "/no/such/dir/c.json"], "does not exist"),
+        (["calibrate", "fit", "--example", "--date", "yesterday"], "not an ISO 8601 date"),
+        (["calibrate", "show", "missing.json"], "cannot read"),
+    ],
+)
+def test_bad_options_exit_2(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], message: str
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, args)
+    assert res.exit_code == 2, res.output
+    assert message in " ".join(res.stderr.split())
+    assert not list(tmp_path.iterdir())
+
+
+def test_edited_calibration_file_exits_2(tmp_path: Path) -> None:
+    out = tmp_path / "cal.json"
+    runner.invoke(app, ["calibrate", "fit", "--example", "--out", str(out)])
+    out.write_text(out.read_text().replace('"operator": "', '"operator": "x', 1))
+    res = runner.invoke(app, ["calibrate", "show", str(out)])
+    assert res.exit_code == 2
+    assert "does not match the content" in " ".join(res.stderr.split())
