@@ -128,7 +128,7 @@ def fit_points(points: Sequence[CalPoint], order: int = 1, source: str = "points
     tss = float(np.sum((t - t.mean()) ** 2))
     full_scale = float(t.max() - t.min())
     _, _, lin_resid, *_ = _least_squares(v, t, 1)
-    range_v = (float(v.min()), float(v.max()))
+    range_v = valid_range(coef, v, t)
     zero_v = float(poly.inverse(coef, 0.0, range_v))
     der = np.polynomial.polynomial.polyder(coef)
     sens = float(np.polynomial.polynomial.polyval(zero_v, der))
@@ -183,6 +183,24 @@ def _least_squares(
         np.asarray(xtx_inv, dtype=np.float64),
         dof,
     )
+
+
+def valid_range(coef: FloatArray, v: FloatArray, t: FloatArray) -> tuple[float, float]:
+    """Return the voltages a fit is valid over: the points' span and the applied torques'.
+
+    Torques between the smallest and largest applied are interpolation, so the fitted
+    voltages of those two torques belong to the range even where they fall a little
+    outside the measured voltages (Table 7.1's line reads 0 Nm at 1.994 V, the zero point
+    was measured at 2.005 V). Nothing beyond the applied torques is.
+    """
+    span = (float(v.min()), float(v.max()))
+    width = span[1] - span[0]
+    search = (span[0] - 0.1 * width, span[1] + 0.1 * width)
+    if poly.turning_points(coef, search):
+        return span
+    ends = poly.inverse(coef, np.array([t.min(), t.max()]), search)
+    lo, hi = min(span[0], float(ends.min())), max(span[1], float(ends.max()))
+    return (lo, hi) if search[0] <= lo and hi <= search[1] else span
 
 
 def reference_covariance(points: Sequence[CalPoint]) -> FloatArray:

@@ -48,7 +48,7 @@ def test_round_trip_keeps_content_and_id(tmp_path: Path, order: int) -> None:
     assert data["id"] == cal.id
     assert data["model"]["coefficients"] == list(cal.coefficients)
     assert len(data["points"]) == 7
-    assert data["valid_range_v"] == [2.005, 3.879]
+    assert data["valid_range_v"] == list(cal.valid_range_v)
     back.save(tmp_path / "again.json")
     assert (tmp_path / "again.json").read_text() == path.read_text()
 
@@ -106,7 +106,9 @@ def test_file_implements_the_driver_protocol() -> None:
     v = np.array([2.005, 3.0, 3.879])
     np.testing.assert_allclose(cal.torque_nm(v), 25.245077 * v - 50.332142, atol=2e-6)
     np.testing.assert_allclose(cal.voltage_v(cal.torque_nm(v)), v, rtol=1e-12)
-    assert cal.valid_range_v == (2.005, 3.879)
+    # The points span 2.005-3.879 V; the line reads 0 Nm, an applied torque, at 1.9937 V.
+    assert cal.valid_range_v == (pytest.approx(50.332142 / 25.245077), 3.879)
+    assert cal.voltage_v(np.array([0.0]))[0] == pytest.approx(cal.valid_range_v[0])
 
 
 @settings(max_examples=50, derandomize=True)

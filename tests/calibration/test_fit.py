@@ -46,6 +46,7 @@ def test_table_7_1_matches_the_closed_form_least_squares() -> None:
         100 * np.max(np.abs(fit.residuals_nm)) / 47.2262, rel=1e-9
     )
     assert fit.hysteresis is None and fit.zero_return is None
+    assert fit.valid_range_v == (pytest.approx(-intercept / slope), 3.879)
 
 
 def test_shipped_example_is_the_thesis_file() -> None:
