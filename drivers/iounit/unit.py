@@ -1,0 +1,423 @@
+"""The I/O unit over USB serial, and the devices on its channels.
+
+``IoUnit`` owns the port: it sends the heartbeat, decodes the streamed blocks into
+per-channel queues and turns acks, error replies, CRC failures and a vanished port
+into typed errors. The devices (valve on DO, encoder on a counter, torque sensor on an
+ADC channel, analog motor setpoint on a DAC) are thin layers over it.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import serial
+
+from calibration.transfer import Calibration
+from drivers.base import (
+    Block,
+    Encoder,
+    IntArray,
+    MotorSpeedController,
+    MotorStatus,
+    NowNs,
+    PneumaticValve,
+    TorqueSensor,
+    ValveState,
+)
+from drivers.errors import CrcError, DeviceRejected, DeviceTimeout, LinkLost, ProtocolError
+from drivers.iounit import codec as c
+
+CRC_ERRORS_TO_FAIL = 10  # this many in a row and the link is not trusted any more
+
+
+@dataclass(frozen=True, slots=True)
+class UnitStatus:
+    """The unit's last STATUS message."""
+
+    t_ns: int  # bench time
+    do: int
+    di: int
+    watchdog: int
+    error_flags: int
+    dac0_v: float
+
+
+@dataclass(frozen=True, slots=True)
+class UnitVersion:
+    """The unit's VERSION reply."""
+
+    protocol: tuple[int, int]
+    firmware: tuple[int, int, int]
+    n_adc: int
+    adc_rate_hz: int
+    counter_rate_hz: int
+
+
+class IoUnit:
+    """One I/O unit on a serial port (a USB CDC device or an emulator's pseudo-terminal)."""
+
+    def __init__(
+        self,
+        port: str,
+        now_ns: NowNs,
+        *,
+        name: str = "io_unit",
+        baudrate: int = 2_000_000,
+        timeout_s: float = 0.25,
+        heartbeat_s: float = 0.05,
+        watchdog_s: float = 0.25,
+        link_timeout_s: float = 0.5,
+    ) -> None:
+        self.name = name
+        self._now_ns = now_ns
+        self._timeout_s = timeout_s
+        self._hb_ns = round(heartbeat_s * 1e9)
+        self._watchdog_ms = round(watchdog_s * 1000)
+        self._link_timeout_s = link_timeout_s
+        try:
+            self._ser = serial.Serial(
+                port, baudrate=baudrate, timeout=0.002, write_timeout=timeout_s
+            )
+        except (serial.SerialException, OSError) as e:
+            raise LinkLost(name, f"cannot open {port}: {e}") from e
+        self.port = port
+        self._dec = c.Decoder()
+        self._seq = 0
+        self._rx_seq: int | None = None
+        self.lost_frames = 0
+        self._crc_seen = 0
+        self._crc_run = 0
+        self._acks: dict[int, c.Frame] = {}
+        self._adc: dict[int, deque[tuple[int, int, int, tuple[int, ...]]]] = {}
+        self._cnt: dict[int, deque[tuple[int, int, int, tuple[int, ...]]]] = {}
+        self.status: UnitStatus | None = None
+        self.errors: deque[tuple[int, int, int]] = deque(maxlen=32)
+        self._offset_ns = 0
+        self._last_hb_ns: int | None = None
+        self._last_rx_wall = time.monotonic()
+        self.version: UnitVersion | None = None
+        self._closed = False
+
+    # --- connection -----------------------------------------------------------------
+
+    def connect(self) -> UnitVersion:
+        """Ask the version, align the unit's clock to the bench clock, start streaming."""
+        f = self._request(c.HELLO, b"", reply=c.VERSION)
+        pmaj, pmin, fmaj, fmin, fpat, n_adc, _r, adc_hz, cnt_hz, unit_t = c.VERSION_FMT.unpack(
+            f.payload
+        )
+        if pmaj != c.PROTOCOL_MAJOR:
+            raise ProtocolError(
+                self.name, f"unit speaks protocol {pmaj}.{pmin}, host {c.PROTOCOL_MAJOR}.x"
+            )
+        self._offset_ns = self._now_ns() - unit_t
+        self.version = UnitVersion((pmaj, pmin), (fmaj, fmin, fpat), n_adc, adc_hz, cnt_hz)
+        self.heartbeat()
+        self._request(c.STREAM, bytes((c.STREAM_ADC | c.STREAM_COUNTER | c.STREAM_STATUS,)))
+        return self.version
+
+    def close(self) -> None:
+        """Stop streaming and close the port (the unit's watchdog then drops the outputs)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._ser.write(c.encode(c.STREAM, self._next_seq(), b"\x00"))
+        except (serial.SerialException, OSError):
+            pass
+        self._ser.close()
+
+    # --- traffic --------------------------------------------------------------------
+
+    def heartbeat(self) -> None:
+        """Re-arm the unit's watchdog."""
+        self._send(c.HEARTBEAT, c.HEARTBEAT_FMT.pack(self._watchdog_ms))
+        self._last_hb_ns = self._now_ns()
+
+    def service(self) -> None:
+        """Send the heartbeat when due, take in what arrived; call once per tick."""
+        now = self._now_ns()
+        if self._last_hb_ns is not None and now - self._last_hb_ns >= self._hb_ns:
+            self.heartbeat()
+        self._pump(wait=False)
+        if time.monotonic() - self._last_rx_wall > self._link_timeout_s:
+            raise LinkLost(self.name, f"nothing from the unit for {self._link_timeout_s:g} s")
+
+    def command(self, msg_type: int, payload: bytes) -> c.Frame:
+        """Send a command and wait for its ACK; DeviceRejected on an ERROR reply."""
+        return self._request(msg_type, payload)
+
+    def take_adc(self, channel: int) -> list[tuple[int, int, int, tuple[int, ...]]]:
+        """ADC blocks (t0 bench ns, period ns, flags, codes) of a channel since the last call."""
+        q = self._adc.setdefault(channel, deque())
+        out = list(q)
+        q.clear()
+        return out
+
+    def take_counter(self, channel: int) -> list[tuple[int, int, int, tuple[int, ...]]]:
+        """Counter blocks of a channel since the last call."""
+        q = self._cnt.setdefault(channel, deque())
+        out = list(q)
+        q.clear()
+        return out
+
+    @property
+    def crc_errors(self) -> int:
+        """Frames dropped for a bad CRC so far."""
+        return self._dec.crc_errors
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFF
+        return self._seq
+
+    def _send(self, msg_type: int, payload: bytes) -> int:
+        seq = self._next_seq()
+        try:
+            self._ser.write(c.encode(msg_type, seq, payload))
+        except (serial.SerialException, OSError) as e:
+            raise LinkLost(self.name, f"write to {self.port} failed: {e}") from e
+        return seq
+
+    def _request(self, msg_type: int, payload: bytes, reply: int = c.ACK) -> c.Frame:
+        seq = self._send(msg_type, payload)
+        deadline = time.monotonic() + self._timeout_s
+        while True:
+            f = self._acks.pop(seq, None)
+            if f is not None:
+                if f.type == c.ERROR:
+                    code = f.payload[0]
+                    raise DeviceRejected(
+                        self.name,
+                        f"0x{msg_type:02x} refused: {c.ERROR_NAMES.get(code, 'error')} "
+                        f"(code 0x{code:02x})",
+                        code,
+                    )
+                if f.type != reply:
+                    raise ProtocolError(self.name, f"0x{msg_type:02x} answered by 0x{f.type:02x}")
+                return f
+            if time.monotonic() > deadline:
+                raise DeviceTimeout(
+                    self.name, f"no reply to 0x{msg_type:02x} within {self._timeout_s:g} s"
+                )
+            self._pump(wait=True)
+
+    def _pump(self, *, wait: bool) -> None:
+        try:
+            n = self._ser.in_waiting
+            if n == 0 and not wait:
+                return
+            data = self._ser.read(max(1, n))
+            if data:
+                n = self._ser.in_waiting
+                if n:
+                    data += self._ser.read(n)
+        except (serial.SerialException, OSError, TypeError) as e:
+            # TypeError: pyserial's read on a port whose fd vanished under it.
+            raise LinkLost(self.name, f"read from {self.port} failed: {e}") from e
+        if not data:
+            return
+        self._last_rx_wall = time.monotonic()
+        before = self._dec.crc_errors
+        frames = self._dec.feed(data)
+        if self._dec.crc_errors > before:
+            self._crc_run += self._dec.crc_errors - before
+            if self._crc_run >= CRC_ERRORS_TO_FAIL:
+                raise CrcError(self.name, f"{self._crc_run} frames in a row failed their CRC")
+        for f in frames:
+            self._crc_run = 0
+            self._dispatch(f)
+
+    def _dispatch(self, f: c.Frame) -> None:
+        if self._rx_seq is not None:
+            gap = (f.seq - self._rx_seq - 1) & 0xFF
+            self.lost_frames += gap
+        self._rx_seq = f.seq
+        t = f.type
+        try:
+            if t == c.ADC_BLOCK or t == c.COUNTER_BLOCK:
+                t0, per, ch, flags, vals = c.parse_block(
+                    f.payload, "h" if t == c.ADC_BLOCK else "i"
+                )
+                q = (self._adc if t == c.ADC_BLOCK else self._cnt).setdefault(ch, deque())
+                q.append((t0 + self._offset_ns, per, flags, vals))
+            elif t == c.STATUS:
+                ut, do, di, wd, ef, dac = c.STATUS_FMT.unpack(f.payload)
+                self.status = UnitStatus(ut + self._offset_ns, do, di, wd, ef, dac)
+            elif t == c.ACK:
+                _typ, ref_seq, _do = c.ACK_FMT.unpack(f.payload)
+                self._acks[ref_seq] = f
+            elif t == c.VERSION:
+                self._acks[self._seq] = f  # the reply to the one HELLO in flight
+            elif t == c.ERROR:
+                code, ref_type, ref_seq = c.ERROR_FMT.unpack(f.payload)
+                self.errors.append((code, ref_type, ref_seq))
+                if ref_type:
+                    self._acks[ref_seq] = f
+            else:
+                raise ProtocolError(self.name, f"unknown message type 0x{t:02x}")
+        except (struct.error, ValueError) as e:
+            raise ProtocolError(self.name, f"malformed 0x{t:02x}: {e}") from e
+
+
+# --- devices on the unit ---------------------------------------------------------------
+
+DO_ENGAGE = 0  # engage solenoid of the 5/3 valve
+DO_RELEASE = 1  # release solenoid
+DO_DRIVE_ENABLE = 2  # the analog drive's enable input
+DI_ENGAGED = 0  # pressure switch, engage chamber
+DI_RELEASED = 1  # pressure switch, release chamber
+
+
+class IoValve(PneumaticValve):
+    """The shift valve on two digital outputs; sensed through two pressure switches."""
+
+    def __init__(self, unit: IoUnit, name: str = "valve") -> None:
+        super().__init__(name)
+        self._unit = unit
+
+    def _apply(self, state: ValveState) -> None:
+        value = {ValveState.ENGAGE: 1 << DO_ENGAGE, ValveState.RELEASE: 1 << DO_RELEASE}.get(
+            state, 0
+        )
+        mask = (1 << DO_ENGAGE) | (1 << DO_RELEASE)
+        self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(mask, value))
+
+    def _sensed(self) -> ValveState | None:
+        self._unit.service()
+        st = self._unit.status
+        if st is None:
+            return None
+        eng, rel = st.di >> DI_ENGAGED & 1, st.di >> DI_RELEASED & 1
+        if eng and not rel:
+            return ValveState.ENGAGE
+        if rel and not eng:
+            return ValveState.RELEASE
+        if not eng and not rel:
+            return ValveState.VENT
+        return None
+
+
+class IoEncoder(Encoder):
+    """The encoder on a 32-bit counter input, unwrapped to a 64-bit count."""
+
+    def __init__(
+        self, unit: IoUnit, now_ns: NowNs, name: str = "encoder", channel: int = 0, **kw: float
+    ) -> None:
+        super().__init__(name, now_ns, **kw)  # type: ignore[arg-type]
+        self._unit = unit
+        self._channel = channel
+        self._raw: int | None = None
+        self._acc = 0
+
+    def _read_counts(self) -> tuple[IntArray, IntArray]:
+        self._unit.service()
+        ts: list[int] = []
+        cs: list[int] = []
+        for t0, per, _flags, vals in self._unit.take_counter(self._channel):
+            for k, raw in enumerate(vals):
+                if self._raw is not None:
+                    self._acc += ((raw - self._raw + 2**31) % 2**32) - 2**31
+                else:
+                    self._acc = raw
+                self._raw = raw
+                ts.append(t0 + k * per)
+                cs.append(self._acc)
+        return np.array(ts, dtype=np.int64), np.array(cs, dtype=np.int64)
+
+
+class IoTorqueSensor(TorqueSensor):
+    """The telemetry receiver's output on an ADC channel.
+
+    Blocks without the receiver's signal-valid flag are dropped (and show as a dropout
+    and, if long enough, as stale): a receiver without carrier outputs a voltage that
+    means nothing.
+    """
+
+    def __init__(
+        self,
+        unit: IoUnit,
+        calibration: Calibration,
+        now_ns: NowNs,
+        name: str = "torque",
+        channel: int = 0,
+        **kw: float,
+    ) -> None:
+        super().__init__(name, calibration, now_ns, **kw)
+        self._unit = unit
+        self._channel = channel
+
+    def _read_voltage(self) -> Block:
+        self._unit.service()
+        blocks = [b for b in self._unit.take_adc(self._channel) if b[2] & c.BLOCK_SIGNAL_VALID]
+        if not blocks:
+            return Block.empty()
+        t = np.concatenate(
+            [t0 + per * np.arange(len(vals), dtype=np.int64) for t0, per, _f, vals in blocks]
+        )
+        v = (
+            np.concatenate([np.asarray(vals, dtype=np.float64) for *_x, vals in blocks])
+            * c.ADC_LSB_V
+        )
+        return Block(t, v)
+
+
+class AnalogMotorController(MotorSpeedController):
+    """The thesis rig's way: speed setpoint on DAC 0, enable on a DO, monitors on ADC 1, 2.
+
+    The drive's own parameters hold the ramp and the torque limit; set_torque_limit_nm
+    is accepted within the drive's limit and kept for the record only.
+    """
+
+    def __init__(
+        self,
+        unit: IoUnit,
+        name: str = "motor",
+        *,
+        rpm_per_v: float = 1000.0,
+        nm_per_v: float = 10.0,
+        max_speed_rpm: float = 9000.0,
+        max_torque_nm: float = 100.0,
+    ) -> None:
+        super().__init__(name, max_speed_rpm=max_speed_rpm, max_torque_nm=max_torque_nm)
+        self._unit = unit
+        self._rpm_per_v = rpm_per_v
+        self._nm_per_v = nm_per_v
+        self._enabled = False
+        self._speed = math.nan
+        self._torque = math.nan
+        self._t = 0
+
+    def _enable(self) -> None:
+        m = 1 << DO_DRIVE_ENABLE
+        self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(m, m))
+        self._enabled = True
+
+    def _disable(self) -> None:
+        self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(1 << DO_DRIVE_ENABLE, 0))
+        self._enabled = False
+
+    def _set_speed(self, speed_rpm: float) -> None:
+        self._unit.command(c.SET_DAC, c.SET_DAC_FMT.pack(0, speed_rpm / self._rpm_per_v))
+
+    def _set_torque_limit(self, torque_nm: float) -> None:
+        pass
+
+    def _read(self) -> MotorStatus:
+        self._unit.service()
+        for ch, attr, k in ((1, "_speed", self._rpm_per_v), (2, "_torque", self._nm_per_v)):
+            blocks = self._unit.take_adc(ch)
+            if blocks:
+                t0, per, _f, vals = blocks[-1]
+                setattr(self, attr, vals[-1] * c.ADC_LSB_V * k)
+                self._t = t0 + per * (len(vals) - 1)
+        st = self._unit.status
+        enabled = bool(st is not None and st.do >> DO_DRIVE_ENABLE & 1)
+        return MotorStatus(self._t, enabled, False, 0, self._speed, self._torque)
+
+    def _reset_fault(self) -> None:
+        pass

@@ -1,0 +1,258 @@
+"""The I/O unit's firmware, emulated on a pseudo-terminal in front of the simulated devices.
+
+The bench's clock steps the hardware; after every tick the emulator streams that tick's
+ADC, counter and status blocks (as the firmware's 1 kHz interrupt would). A reader thread
+takes the host's commands, applies them to the simulated devices and answers. The watchdog
+runs on hardware time: no heartbeat for its timeout and the outputs go to the safe state
+(valve released, drive disabled, DAC 0 V) until CLEAR.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import struct
+import threading
+import tty
+
+import numpy as np
+
+from drivers.base import ValveState
+from drivers.iounit import codec as c
+from drivers.iounit.unit import DI_ENGAGED, DI_RELEASED, DO_DRIVE_ENABLE, DO_ENGAGE, DO_RELEASE
+from sim.devices import (
+    SimEncoder,
+    SimHardware,
+    SimMotorSpeedController,
+    SimPneumaticValve,
+    SimTorqueSensor,
+)
+
+FIRMWARE = (0, 1, 0)
+SAFE_DO = 1 << DO_RELEASE
+
+
+class IoUnitEmulator:
+    """Firmware of the I/O unit, on the master side of a pseudo-terminal."""
+
+    def __init__(
+        self,
+        hw: SimHardware,
+        *,
+        torque: SimTorqueSensor,
+        encoder: SimEncoder,
+        valve: SimPneumaticValve,
+        motor: SimMotorSpeedController | None = None,
+        rpm_per_v: float = 1000.0,
+        nm_per_v: float = 10.0,
+    ) -> None:
+        self.hw = hw
+        self.torque, self.encoder, self.valve, self.motor = torque, encoder, valve, motor
+        self._rpm_per_v, self._nm_per_v = rpm_per_v, nm_per_v
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self._dec = c.Decoder()
+        self._wlock = threading.Lock()
+        self._seq = 0
+        self._stream = 0
+        self._do = {
+            ValveState.ENGAGE: 1 << DO_ENGAGE,
+            ValveState.RELEASE: 1 << DO_RELEASE,
+        }.get(valve.commanded, 0)
+        self._dac0 = 0.0
+        self._wd_ms = 0
+        self._wd_state = c.WD_IDLE
+        self._last_hb_ns = 0
+        self._raw_count = 0
+        self.corrupt_next = 0  # tests: flip a byte in this many of the next frames
+        self.mute = False  # tests: stop answering and streaming (a hung unit)
+        self.received: list[c.Frame] = []  # every command, for wire-level tests
+        self._stop = threading.Event()
+        self._closed = False
+        hw.after_tick(self._on_tick)
+        self._thread = threading.Thread(target=self._run, name="io-unit-emulator", daemon=True)
+        self._thread.start()
+
+    # --- lifecycle ------------------------------------------------------------------
+
+    def disconnect(self) -> None:
+        """Pull the USB cable: close both ends, the host's reads fail."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._close_fds()
+
+    def close(self) -> None:
+        """Stop the thread and close the terminal."""
+        self.disconnect()
+
+    def _close_fds(self) -> None:
+        with self._wlock:
+            if self._closed:
+                return
+            self._closed = True
+            for fd in (self._master, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    # --- wire -----------------------------------------------------------------------
+
+    def _send(self, msg_type: int, payload: bytes) -> None:
+        if self.mute:
+            return
+        with self._wlock:
+            if self._closed:
+                return
+            self._seq = (self._seq + 1) & 0xFF
+            frame = c.encode(msg_type, self._seq, payload)
+            if self.corrupt_next > 0:
+                self.corrupt_next -= 1
+                b = bytearray(frame)
+                b[len(b) // 2] ^= 0x55 if b[len(b) // 2] != 0x55 else 0x0F
+                frame = bytes(b)
+            try:
+                os.write(self._master, frame)
+            except OSError:
+                pass  # nobody reading (the host closed): the bytes are lost, as on a cable
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                r, _, _ = select.select([self._master], [], [], 0.05)
+                if not r:
+                    continue
+                data = os.read(self._master, 4096)
+            except (OSError, ValueError):
+                return
+            for f in self._dec.feed(data):
+                self.received.append(f)
+                if not self.mute:
+                    self._handle(f)
+            if self._dec.crc_errors:
+                self._dec.crc_errors = 0
+                self._send(c.ERROR, c.ERROR_FMT.pack(c.E_CRC, 0, 0))
+
+    def _ack(self, f: c.Frame) -> None:
+        self._send(c.ACK, c.ACK_FMT.pack(f.type, f.seq, self._do))
+
+    def _error(self, f: c.Frame, code: int) -> None:
+        self._send(c.ERROR, c.ERROR_FMT.pack(code, f.type, f.seq))
+
+    def _handle(self, f: c.Frame) -> None:
+        with self.hw.lock:
+            try:
+                self._handle_locked(f)
+            except struct.error:
+                self._error(f, c.E_LENGTH)
+
+    def _handle_locked(self, f: c.Frame) -> None:
+        t = f.type
+        if t == c.HELLO:
+            payload = c.VERSION_FMT.pack(
+                c.PROTOCOL_MAJOR, c.PROTOCOL_MINOR, *FIRMWARE, 3, 0,
+                round(self.torque.sample_rate_hz), round(1 / self.hw.tick_s), self.hw.t_ns,
+            )  # fmt: skip
+            self._send(c.VERSION, payload)
+        elif t == c.HEARTBEAT:
+            (self._wd_ms,) = c.HEARTBEAT_FMT.unpack(f.payload)
+            self._last_hb_ns = self.hw.t_ns
+            if self._wd_state == c.WD_IDLE:
+                self._wd_state = c.WD_ARMED
+        elif t == c.STREAM:
+            if len(f.payload) != 1:
+                self._error(f, c.E_LENGTH)
+                return
+            self._stream = f.payload[0]
+            self._ack(f)
+        elif t == c.CLEAR:
+            if self._wd_state == c.WD_TRIPPED:
+                self._wd_state = c.WD_IDLE
+            self._ack(f)
+        elif t in (c.SET_DO, c.SET_DAC):
+            if self._wd_state == c.WD_TRIPPED:
+                self._error(f, c.E_WATCHDOG)
+                return
+            if t == c.SET_DO:
+                mask, value = c.SET_DO_FMT.unpack(f.payload)
+                self._set_do((self._do & ~mask) | (value & mask))
+            else:
+                ch, volts = c.SET_DAC_FMT.unpack(f.payload)
+                if ch != 0 or not (-10.0 <= volts <= 10.0):
+                    self._error(f, c.E_RANGE)
+                    return
+                self._dac0 = volts
+                if self.motor is not None:
+                    self.motor.set_speed_rpm(volts * self._rpm_per_v)
+            self._ack(f)
+        else:
+            self._error(f, c.E_UNKNOWN_TYPE)
+
+    def _set_do(self, do: int) -> None:
+        self._do = do
+        eng, rel = do >> DO_ENGAGE & 1, do >> DO_RELEASE & 1
+        if eng and not rel:
+            self.valve.engage()
+        elif rel and not eng:
+            self.valve.release()
+        else:
+            self.valve.vent()
+        if self.motor is not None:
+            if do >> DO_DRIVE_ENABLE & 1:
+                self.motor.enable()
+            else:
+                self.motor.disable()
+
+    # --- the 1 kHz interrupt ----------------------------------------------------------
+
+    def _on_tick(self, t_ns: int) -> None:
+        if self._wd_state == c.WD_ARMED and t_ns - self._last_hb_ns > self._wd_ms * 1_000_000:
+            self._wd_state = c.WD_TRIPPED
+            self._set_do(SAFE_DO)
+            self._dac0 = 0.0
+            if self.motor is not None:
+                self.motor.set_speed_rpm(0.0)
+        s = self._stream
+        if not s or self._closed:
+            self.torque.sample_voltage()  # the ADC runs anyway; unread samples are gone
+            self.encoder._read_counts()
+            return
+        if s & c.STREAM_ADC:
+            v = self.torque.sample_voltage()
+            if len(v):
+                codes = np.clip(np.round(v.values / c.ADC_LSB_V), -32768, 32767).astype("<i2")
+                per = self.hw.tick_ns // len(v)
+                self._send(
+                    c.ADC_BLOCK,
+                    c.block_payload(
+                        int(v.t_ns[0]), per, 0, c.BLOCK_SIGNAL_VALID, codes.tobytes(), len(v)
+                    ),
+                )
+            if self.motor is not None:
+                st = self.motor.read()
+                for ch, x in (
+                    (1, st.speed_rpm / self._rpm_per_v),
+                    (2, st.torque_nm / self._nm_per_v),
+                ):
+                    code = max(-32768, min(32767, round(x / c.ADC_LSB_V)))
+                    self._send(
+                        c.ADC_BLOCK,
+                        c.block_payload(t_ns, self.hw.tick_ns, ch, 1, struct.pack("<h", code), 1),
+                    )
+        if s & c.STREAM_COUNTER:
+            t, counts = self.encoder._read_counts()
+            if len(t):
+                raw = (counts & 0xFFFFFFFF).astype(np.uint32).astype("<i4", casting="unsafe")
+                self._send(
+                    c.COUNTER_BLOCK,
+                    c.block_payload(int(t[0]), self.hw.tick_ns, 0, 0, raw.tobytes(), len(t)),
+                )
+        if s & c.STREAM_STATUS:
+            sensed = self.valve.sensed()
+            di = (sensed == ValveState.ENGAGE) << DI_ENGAGED | (
+                sensed == ValveState.RELEASE
+            ) << DI_RELEASED
+            self._send(
+                c.STATUS, c.STATUS_FMT.pack(t_ns, self._do, di, self._wd_state, 0, self._dac0)
+            )
