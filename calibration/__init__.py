@@ -10,6 +10,7 @@ from calibration.file import (
     parse_calibration,
 )
 from calibration.fit import FitResult, fit_points
+from calibration.live import Load, Operator, ScriptedOperator, VoltageSource, run_procedure
 from calibration.points import (
     CalPoint,
     PointDefaults,
@@ -34,11 +35,15 @@ __all__ = [
     "CheckedTorque",
     "FitResult",
     "LinearCalibration",
+    "Load",
+    "Operator",
     "PointDefaults",
     "PointsError",
     "RejectedStep",
+    "ScriptedOperator",
     "SettleResult",
     "Step",
+    "VoltageSource",
     "age_warning",
     "checked_torque_nm",
     "example_points_path",
@@ -47,5 +52,6 @@ __all__ = [
     "load_calibration",
     "parse_calibration",
     "read_points_csv",
+    "run_procedure",
     "settle_points",
 ]

@@ -4,8 +4,8 @@ The operator marks each step when the load is on (a time, the mass or known torq
 the series). A step lasts until the next mark or the end of the samples. Within a step
 the voltage is settled from the first sample after which every window of ``window_s``
 has a standard deviation at or below ``std_threshold_v``; the point is the mean of the
-samples from there to the step's end. A step that never settles is rejected with the
-reason, not averaged.
+step's last window (the operator changes the load after it). A step that never settles
+is rejected with the reason, not averaged.
 """
 
 from __future__ import annotations
@@ -118,8 +118,11 @@ def _settle(
             f"not settled: the last {window_s:g} s window has std {std[-1] * 1e3:.3g} mV "
             f"> threshold {threshold * 1e3:.3g} mV"
         )
-    rest = v[first:]
-    return first, float(rest.mean()), float(rest.std(ddof=1)), int(rest.size)
+    # The last window, not everything since the settle start: the tail of the approach is
+    # within the threshold yet biases a longer mean toward the previous load, which reads
+    # as hysteresis between loading and unloading.
+    last = v[-w:]
+    return first, float(last.mean()), float(last.std(ddof=1)), int(last.size)
 
 
 def _rolling_std(v: npt.NDArray[np.float64], w: int) -> npt.NDArray[np.float64]:

@@ -42,9 +42,9 @@ def test_settled_points_recover_the_hidden_sensor() -> None:
     assert len(res.points) == 7
     for p, m in zip(res.points, masses, strict=True):
         assert p.voltage_v == pytest.approx(ZERO + m * 9.8 * 0.79 / GAIN, abs=2e-4)
-        # Noise plus what is left of the swing once every window is under the threshold.
-        assert p.voltage_std_v is not None and 0.8 * NOISE_V < p.voltage_std_v < 0.002
-        assert p.n_samples is not None and p.n_samples > 1500
+        # The step's last window: by then the swing is gone and only the noise is left.
+        assert p.voltage_std_v == pytest.approx(NOISE_V, rel=0.2)
+        assert p.n_samples == 500
     # The swing dies out in about 1 s (50 mV * exp(-t / 0.3 s) below the threshold).
     assert all(0.3 < s < 2.5 for s in res.settle_time_s)
     fit = fit_points(list(res.points))
