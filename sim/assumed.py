@@ -110,6 +110,93 @@ ASSUMED: dict[str, Assumed] = {
     "lock_speed_tol_rad_s": Assumed(
         0.01, "rad/s", "speed match of sleeve and dog gear taken as 'identical' for stage 6"
     ),
+    # Unilateral synchronizer (ch. 3, 4.3): geometry the thesis draws (Figs. 3.2, 4.2-4.8,
+    # missing from this copy) but does not dimension. Config space as docs/model.md draws it.
+    "u_ring_tooth_rad": Assumed(
+        0.25,
+        "rad",
+        "theta_1, guide-ring tooth width: flat front face plus the beta_1 chamfer, which at "
+        "60 deg needs (x_2 - x_1) tan(beta_1) / R_out = 0.173 rad to take the prong from the "
+        "ring face (5 mm) to the dog-gear head face (10 mm); model-notes' 0.25 rad",
+    ),
+    "u_groove_offset_rad": Assumed(
+        0.003,
+        "rad",
+        "theta_3 - theta_2: ring deflection at which the prong on the ring flank reaches the "
+        "dog-gear chamfer (the ring at rest covers the groove, ch. 3.2). With the chamfer "
+        "below, the prong is in the groove after ~10 mrad: then the relative kinetic energy "
+        "at 30 rpm, 1/2 (J_m + J'_gin) gamma_1^2 dw^2 = 0.87 J, opens the 1st gear with "
+        "k_rg = 10000 but not 13000 Nm/rad, the critical stiffness of ch. 6.3",
+    ),
+    "u_dog_chamfer_axial_m": Assumed(
+        0.2e-3,
+        "m",
+        "axial depth of the dog-gear chamfer beta_2 (phase 5): 6.9 mrad at 60 deg, within "
+        "the ~10 mrad budget above (model-notes' 1.5 mm would need 52 mrad and 14 J)",
+    ),
+    "u_groove_clearance_rad": Assumed(
+        0.02,
+        "rad",
+        "theta_5 - theta_4: free angle in the dog groove between the chamfer foot and the far "
+        "flank the prong strikes in phase 6 (eq. 4.31)",
+    ),
+    "u_precompression_rad": Assumed(
+        0.002,
+        "rad",
+        "theta_rg0 of T_p0 = k_rg theta_rg0 (eq. 4.8): holds the ring on its stop in the dog "
+        "gear (Fig. 6.2) against the ~1 Nm the chamfer and face friction put on it: 2-20 Nm "
+        "for the 1000-10000 Nm/rad springs of Table 6.1",
+    ),
+    "u_ring_phase_rad": Assumed(
+        0.05,
+        "rad",
+        "prong angle from the leading flank of the ring tooth in front of it when the sleeve "
+        "leaves neutral: on the ring face, so that at 10-60 rpm it reaches the chamfer "
+        "before it lands and 'only stops at 10 mm' as in Fig. 6.8",
+    ),
+    # Test rig (ch. 7.2): the thesis names the parts but gives no dimensions.
+    "rig_k_rg": Assumed(
+        1000.0,
+        "Nm/rad",
+        "torque-spring stiffness of the rig's prototype: not stated in ch. 7; the "
+        "'non-optimized' 1000 Nm/rad of ch. 6.3-6.4",
+    ),
+    "rig_k_coupling_in": Assumed(
+        3000.0, "Nm/rad", "flexible jaw coupling motor -> prototype (elastomer spider, size ~28)"
+    ),
+    "rig_c_coupling_in": Assumed(0.5, "Nm s/rad", "elastomer damping of that coupling"),
+    "rig_k_sensor": Assumed(
+        6000.0,
+        "Nm/rad",
+        "output shaft + rigid coupling + strain-gauge shaft: G pi d^4 / (32 L) for a 20 mm, "
+        "0.2 m steel shaft (79 GPa) is 6.2 kNm/rad",
+    ),
+    "rig_c_sensor": Assumed(0.5, "Nm s/rad", "structural damping of the sensor shaft"),
+    "rig_j_sensor": Assumed(
+        0.002, "kg m2", "sensor shaft far flange and the coupling hub on it"
+    ),
+    "rig_k_coupling_out": Assumed(3000.0, "Nm/rad", "flexible coupling sensor shaft -> brake"),
+    "rig_c_coupling_out": Assumed(0.5, "Nm s/rad", "elastomer damping of that coupling"),
+    "rig_j_brake": Assumed(
+        0.1, "kg m2", "rotor of a small Eaton Dynamatic eddy-current absorber and its shaft"
+    ),
+    "rig_brake_rated_torque_nm": Assumed(
+        50.0, "Nm", "eddy-current brake peak torque at rated field current"
+    ),
+    "rig_brake_rated_current_a": Assumed(2.0, "A", "rated field current of the brake"),
+    "rig_brake_field_current_a": Assumed(
+        0.2, "A", "field current of the runs: a light load, ~0.4 Nm at 500 rpm"
+    ),
+    "rig_brake_peak_speed_rpm": Assumed(
+        1000.0, "rpm", "speed of the brake's torque peak (eddy-current torque-speed curve)"
+    ),
+    "rig_brake_drag_nms": Assumed(
+        0.0005, "Nm s/rad", "bearing and windage drag of the brake and the output side"
+    ),
+    "rig_motor_kp": Assumed(
+        2.0, "Nm s/rad", "rig drive's speed loop: as the vehicle motor's (Fig. 5.2 PI)"
+    ),
+    "rig_motor_ki": Assumed(20.0, "Nm/rad", "integral zero a decade below the crossover"),
     # Metrics.
     "post_lock_window_s": Assumed(
         0.2, "s", "time after lock-up over which the engagement torque peak and jerk are taken"

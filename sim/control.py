@@ -46,6 +46,7 @@ from sim.layout import (
     T_DEM,
     TLIM,
     TQ_PH,
+    VARIANT,
     W_GIN,
     W_S,
 )  # fmt: skip
@@ -123,7 +124,9 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             d[D_SIDE] = 0.0
             wg0 = y[W_GIN] / p[G1 + g]
             d[D_WG0] = wg0
-            d[D_SGN] = 1.0 if wg0 >= y[W_S] else -1.0
+            # Bilateral: approach from the side the dog gear is on. Unilateral: the dog gear
+            # must end slower than the sleeve (ch. 3.2, eq. 5.2's target theta_s - dtheta).
+            d[D_SGN] = 1.0 if wg0 >= y[W_S] and p[VARIANT] == 0.0 else -1.0
             d[D_INTEG] = 0.0
             d[D_T0] = t
             phase = 3
@@ -138,7 +141,16 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
         ref = d[D_WG0] + (target - d[D_WG0]) * step(t, d[D_T0], d[D_T0] + p[SP_PH], 0.0, 1.0)
         err = gam * (ref - w_g)
         tm = pi_torque(err, d, p, p[TLIM])
-        if abs(w_g - w_s) <= p[DW_THR]:
+        if p[VARIANT] > 0.0:
+            # Unilateral: sleeve faster by the threshold. From below (dog gear slower, a
+            # downshift) fire on reaching it; from above (an upshift, through zero) fire
+            # within 5 % of it, as the PI loop settles onto the profile's end.
+            e = w_s - w_g
+            e0 = w_s - d[D_WG0]
+            ready = e <= p[DW_THR] if e0 > p[DW_THR] else e >= 0.95 * p[DW_THR]
+        else:
+            ready = abs(w_g - w_s) <= p[DW_THR]
+        if ready:
             # (IV) Engage: motor torque zero, shift force on (L = 1, transition z0).
             phase = 4
             tm = 0.0
@@ -149,7 +161,7 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
         tm = 0.0
         mode = d[D_MODE]
         on_tooth = mode == M_RHEAD or mode == M_RCHAM or mode == M_DHEAD or mode == M_DCHAM
-        if d[D_NUDGING] == 0.0 and d[D_HEADT] > p[NUDGE_AFTER]:
+        if d[D_NUDGING] == 0.0 and d[D_HEADT] > p[NUDGE_AFTER] and p[VARIANT] == 0.0:
             # Head-on-head (Fig. 9.3f): the motor turns the dog gear off the tooth tip,
             # and keeps turning it until the prong has slid off the dog tooth.
             d[D_NUDGING] = 1.0

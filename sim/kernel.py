@@ -30,7 +30,6 @@ from sim.layout import (
     DT,
     EXT_SPEED,
     FA,
-    G1,
     GD,
     IG1,
     IJ_DOUT,
@@ -49,8 +48,10 @@ from sim.layout import (
     TH_GIN,
     TH_R,
     V_S,
+    VARIANT,
     W_DOUT,
     W_GIN,
+    W_H,
     W_M,
     W_R,
     W_S,
@@ -58,6 +59,7 @@ from sim.layout import (
     X_S,
 )  # fmt: skip
 from sim.synchronizer import ring_spring, sync_torques, update_axial
+from sim.unilateral import axial_damping_u
 
 
 @inline
@@ -79,7 +81,8 @@ def accelerations(y, d, p, tm: float):
     ts, tr, tg = sync_torques(y, d, p)  # zero when locked or short of the ring
     a_m = (tm - t_gin - p[CM] * y[W_M]) * p[IJ_M]  # eq. 4.1
     a_dout = (p[GD] * t_sl - t_half - p[CT] * y[W_DOUT]) * p[IJ_DOUT]  # eq. 4.2
-    a_h = (t_half - t_hv) * p[IJ_H]  # eq. 4.3
+    # eq. 4.3; on the rig the hub is the eddy-current brake's rotor (ch. 7.2).
+    a_h = (t_half - t_hv - pt.brake_torque(y[W_H], p)) * p[IJ_H]
     a_v = (t_hv - t_load) * p[IJ_V]  # eq. 4.4
     reflected = s0 * p[IG1] + s1 * p[IG1 + 1] + s2 * p[IG1 + 2]  # ring springs on the dog gears
     # eqs. 9.2 / 4.33 for every ring, plus the prong's contact on the target ring.
@@ -103,8 +106,9 @@ def accelerations(y, d, p, tm: float):
         a_gin = (t_gin + reflected + tg * ig) * p[IJ_GIN]  # eqs. 9.3, 9.12, 9.15, 9.19, 9.22
         a_s = (-t_sl + ts) * p[IJ_S]  # eqs. 9.1, 9.10, 9.13, 9.17, 9.20; 9.11, 9.14 above
     if int(d[D_MODE]) == M_FREE:
-        # eqs. 9.4, 9.16, 9.23; with the force off the damping still acts.
-        a_x = (d[D_FDIR] * p[FA] - p[CA] * y[V_S]) * p[IM_S]
+        # eqs. 9.4, 9.16, 9.23 (4.9, 4.30); with the force off the damping still acts.
+        c_x = axial_damping_u(y, p) if p[VARIANT] > 0.0 else p[CA]
+        a_x = (d[D_FDIR] * p[FA] - c_x * y[V_S]) * p[IM_S]
     else:
         a_x = 0.0
     return a_m, a_gin, a_s, a_dout, a_h, a_v, a_r0, a_r1, a_r2, a_x
@@ -128,9 +132,9 @@ def _record(y, d, p, t: float, row) -> None:
     row[4] = y[W_R]
     row[5] = y[W_R + 1]
     row[6] = y[W_R + 2]
-    row[7] = y[W_GIN] / p[G1]
-    row[8] = y[W_GIN] / p[G1 + 1]
-    row[9] = y[W_GIN] / p[G1 + 2]
+    row[7] = y[W_GIN] * p[IG1]  # the rig has one dog gear: IG2 = IG3 = 0 there
+    row[8] = y[W_GIN] * p[IG1 + 1]
+    row[9] = y[W_GIN] * p[IG1 + 2]
     row[10] = pt.t_halfshaft(y, p)
     row[11] = pt.t_output(y, p)
     row[12] = y[X_S]
@@ -141,7 +145,8 @@ def _record(y, d, p, t: float, row) -> None:
     row[17] = pt.jerk(y, p)
     row[18] = y[W_V] * p[RW]
     g = int(d[D_GEAR])
-    row[19] = y[TH_R + g] - y[TH_GIN] / p[G1 + g] if g >= 0 else 0.0
+    row[19] = y[TH_R + g] - y[TH_GIN] * p[IG1 + g] if g >= 0 else 0.0
+    row[20] = y[W_H]
 
 
 @kernel

@@ -26,7 +26,8 @@ _P_NAMES = (
     "T_DEM TQ_PH SP_PH DW_THR TLIM KP KI NUDGE_T NUDGE_AFTER LOCK_TOL PROFILE RESTORE DT "
     "RING_PHASE RING_PHASE_2 RING_PHASE_3 "
     "IJ_M IJ_DOUT IJ_H IJ_V IJ_S IJ_GIN IJ_R IM_S IG1 IG2 IG3 COT_R COT_D "
-    "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1 NUDGE_W"
+    "IJ_LOCK1 IJ_LOCK2 IJ_LOCK3 TPRE1 TPRE2 TPRE3 ITQ1 NUDGE_W "
+    "TOPO VARIANT BRK_T BRK_W BRK_C U_TOP U_TH1 U_G0 U_DL2 U_WDC U_CLR CA2 CA3"
 ).split()
 NP = len(_P_NAMES)
 (
@@ -38,7 +39,14 @@ NP = len(_P_NAMES)
     RING_PHASE, _RING_PHASE_2, _RING_PHASE_3,
     IJ_M, IJ_DOUT, IJ_H, IJ_V, IJ_S, IJ_GIN, IJ_R, IM_S, IG1, IG2, IG3, COT_R, COT_D,
     IJ_LOCK1, IJ_LOCK2, IJ_LOCK3, TPRE1, TPRE2, TPRE3, ITQ1, NUDGE_W,
+    TOPO, VARIANT, BRK_T, BRK_W, BRK_C, U_TOP, U_TH1, U_G0, U_DL2, U_WDC, U_CLR, CA2, CA3,
 ) = range(NP)  # fmt: skip
+
+# Plant topology (p[TOPO]) and synchronizer variant (p[VARIANT]).
+TOPOLOGIES = ("vehicle", "rig")
+VARIANTS = ("bilateral", "unilateral")
+TOPO_VEHICLE, TOPO_RIG = 0.0, 1.0
+VAR_BILATERAL, VAR_UNILATERAL = 0.0, 1.0
 
 # Discrete state vector (floats, so one array carries it all).
 _D_NAMES = (
@@ -80,6 +88,7 @@ CHANNELS: tuple[tuple[str, str], ...] = (
     ("jerk", "m/s3"),
     ("v_vehicle", "m/s"),
     ("ring_deflection", "rad"),
+    ("w_hub", "rad/s"),  # wheel hub; on the rig, the brake shaft the encoder is on
 )
 NCH = len(CHANNELS)
 
@@ -87,8 +96,18 @@ NCH = len(CHANNELS)
 EV_STAGE, EV_PHASE, EV_LOCK, EV_NUDGE = 1, 2, 3, 4
 
 
-def pack(params: Params) -> np.ndarray:
-    """Flatten Params into the kernel's parameter vector (derived geometry included)."""
+def pack(params: Params, topology: str = "vehicle", synchronizer: str = "bilateral") -> np.ndarray:
+    """Flatten Params into the kernel's parameter vector (derived geometry included).
+
+    The rig topology reuses the vehicle's degrees of freedom (docs/model.md, "Rig"):
+    coupling for k_1, torque-sensor shaft for the output shaft (gamma_d = 1), its far
+    flange for the final drive, the second coupling for the half shafts and the brake
+    rotor for the wheel hub; the tyre and vehicle are cut off.
+    """
+    if topology not in TOPOLOGIES:
+        raise ValueError(f"topology = {topology!r}: must be one of {', '.join(TOPOLOGIES)}")
+    if synchronizer not in VARIANTS:
+        raise ValueError(f"synchronizer = {synchronizer!r}: must be one of {', '.join(VARIANTS)}")
     pt, rd, sy, ct, nu = (
         params.powertrain,
         params.road,
@@ -126,7 +145,60 @@ def pack(params: Params) -> np.ndarray:
     p[NUDGE_W] = ct.nudge_speed_rpm * math.pi / 30.0
     p[LOCK_TOL] = ct.lock_speed_tol_rad_s
     p[DT] = nu.dt_s
-    # Reciprocals, so the hot loop multiplies instead of dividing.
+    p[CA2] = p[CA3] = sy.c_a
+    if synchronizer == "unilateral":
+        _pack_unilateral(p, params)
+    if topology == "rig":
+        _pack_rig(p, params)
+    _reciprocals(p)
+    if topology == "rig":
+        # One dog gear on the rig: the other two rings are cut off the input shaft.
+        p[IG2] = p[IG3] = 0.0
+    return p  # fmt: skip
+
+
+def _pack_unilateral(p: np.ndarray, params: Params) -> None:
+    sy, un = params.synchronizer, params.unilateral
+    p[VARIANT] = VAR_UNILATERAL
+    p[KRG1], p[KRG2], p[KRG3] = un.k_rg
+    p[TAN_BR] = math.tan(math.radians(un.ring_chamfer_deg))
+    p[TAN_BD] = math.tan(math.radians(un.dog_chamfer_deg))
+    p[THR] = un.ring_chamfer_width_rad(sy)
+    p[U_TH1] = un.ring_tooth_rad
+    p[U_TOP] = un.ring_tooth_rad - p[THR]
+    p[U_G0] = un.groove_offset_rad
+    p[U_DL2] = un.dog_chamfer_axial_m
+    p[U_WDC] = p[THD] = un.dog_chamfer_width_rad(sy)
+    p[U_CLR] = un.groove_clearance_rad
+    # Ring travel: far enough for the prong to reach the far flank of the groove.
+    p[RTRAV] = p[U_G0] + p[U_WDC] + p[U_CLR] + sy.ring_gap_rad
+    p[TH_RG0] = un.precompression_rad
+    p[RING_PHASE : RING_PHASE + 3] = un.ring_phase_rad
+    # eqs. 4.23-4.24 and 4.30: the damping of the axial motion grows as the prong goes in.
+    p[CA2] = sy.c_a + un.c_x2
+    p[CA3] = sy.c_a + un.c_x2 + un.c_x3
+
+
+def _pack_rig(p: np.ndarray, params: Params) -> None:
+    rg = params.rig
+    p[TOPO] = TOPO_RIG
+    p[G1] = 1.0  # the dog gear sits on the prototype's input shaft
+    p[KRG1] = rg.k_rg
+    p[K1], p[C1] = rg.k_coupling_in, rg.c_coupling_in
+    p[K2], p[C2], p[GD] = rg.k_sensor, rg.c_sensor, 1.0
+    p[J_DOUT], p[CT] = rg.j_sensor, 0.0
+    p[K3], p[C3] = rg.k_coupling_out, rg.c_coupling_out
+    p[J_H] = rg.j_brake
+    p[K4] = p[C4] = 0.0  # no tyre, no vehicle: the brake is the end of the chain
+    p[FR] = p[CD] = p[SIN_INC] = 0.0
+    p[BRK_T] = rg.brake_peak_torque_nm()
+    p[BRK_W] = rg.brake_peak_speed_rpm * math.pi / 30.0
+    p[BRK_C] = rg.brake_drag_nms
+    p[KP], p[KI] = rg.motor_kp, rg.motor_ki
+
+
+def _reciprocals(p: np.ndarray) -> None:
+    """Reciprocals and derived products, so the hot loop multiplies instead of dividing."""
     for inv, j in (
         (IJ_M, J_M),
         (IJ_DOUT, J_DOUT),
@@ -147,4 +219,4 @@ def pack(params: Params) -> np.ndarray:
         p[IJ_LOCK1 + k] = 1.0 / (p[J_GIN] + (p[J_S] + p[J_R]) * p[IG1 + k] ** 2)
         p[TPRE1 + k] = p[KRG1 + k] * p[TH_RG0]
     p[ITQ1] = 1.0 / p[TQ1]
-    return p  # fmt: skip
+

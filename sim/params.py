@@ -247,6 +247,112 @@ class Synchronizer(_Validated):
 
 
 @dataclass(frozen=True, slots=True)
+class Unilateral(_Validated):
+    """Unilateral Harpoon-shift synchronizer of ch. 3 and 4.3 (phases 1-7).
+
+    Shares the sleeve, radii, contacts and friction of [synchronizer]; these are what
+    differ. Geometry in configuration space, as docs/model.md draws it.
+    """
+
+    _section = "unilateral"
+    k_rg: tuple[float, float, float] = _p(
+        (10000.0, 4000.0, 2500.0), "k_rg (gears 1-3)", "Nm/rad", source="Table 6.1 (optimized)"
+    )
+    ring_chamfer_deg: float = _p(60.0, "beta_1", "deg", 0.0, 90.0, source="model-notes (60 deg)")
+    dog_chamfer_deg: float = _p(60.0, "beta_2", "deg", 0.0, 90.0, source="model-notes (60 deg)")
+    c_x2: float = _p(85.0, "c_x2", "N s/m", lo_open=False, source="Table 10.1")
+    c_x3: float = _p(85.0, "c_x3", "N s/m", lo_open=False, source="Table 10.1")
+    ring_tooth_rad: float = _a("u_ring_tooth_rad", "theta_1", "rad")
+    groove_offset_rad: float = _a("u_groove_offset_rad", "theta_3 - theta_2", "rad", lo_open=False)
+    dog_chamfer_axial_m: float = _a("u_dog_chamfer_axial_m", "Delta L_2", "m")
+    groove_clearance_rad: float = _a("u_groove_clearance_rad", "theta_5 - theta_4", "rad")
+    precompression_rad: float = _a("u_precompression_rad", "theta_rg0", "rad", lo_open=False)
+    ring_phase_rad: float = _a("u_ring_phase_rad", "phi_0", "rad", -math.pi, math.pi)
+
+    def ring_chamfer_width_rad(self, sync: Synchronizer) -> float:
+        """Angle over which the beta_1 chamfer takes the prong from x_1 to x_2 (eq. 4.15)."""
+        return (sync.x_2 - sync.x_1) * math.tan(math.radians(self.ring_chamfer_deg)) / sync.r_out
+
+    def dog_chamfer_width_rad(self, sync: Synchronizer) -> float:
+        """Angle of the beta_2 chamfer over its axial depth (eq. 4.26)."""
+        return self.dog_chamfer_axial_m * math.tan(math.radians(self.dog_chamfer_deg)) / sync.r_out
+
+    def check(self, sync: Synchronizer) -> None:
+        """Check the geometry against the shared synchronizer: raise ParameterError."""
+        w_rc = self.ring_chamfer_width_rad(sync)
+        if self.ring_tooth_rad < w_rc:
+            raise ParameterError(
+                f"unilateral.ring_tooth_rad = {self.ring_tooth_rad}: must be >= the chamfer "
+                f"width (x_2 - x_1) tan(beta_1) / R_out = {w_rc:.4f} rad"
+            )
+        pitch = sync.pitch_rad
+        cover = self.groove_offset_rad + self.dog_chamfer_width_rad(sync)
+        if cover + self.groove_clearance_rad > self.ring_tooth_rad:
+            raise ParameterError(
+                "unilateral: groove_offset_rad + dog chamfer width + groove_clearance_rad = "
+                f"{cover + self.groove_clearance_rad:.4f} rad must not exceed ring_tooth_rad "
+                f"= {self.ring_tooth_rad} rad: the ring at rest must cover the groove (ch. 3.2)"
+            )
+        if self.ring_tooth_rad >= pitch:
+            raise ParameterError(
+                f"unilateral.ring_tooth_rad = {self.ring_tooth_rad}: must be below the pitch "
+                f"{pitch:.4f} rad"
+            )
+        if sync.x_2 + self.dog_chamfer_axial_m > sync.x_max:
+            raise ParameterError(
+                f"unilateral.dog_chamfer_axial_m = {self.dog_chamfer_axial_m}: must be <= "
+                f"x_max - x_2 = {sync.x_max - sync.x_2:g} m"
+            )
+        for name, beta, mu in (
+            ("ring_chamfer_deg", self.ring_chamfer_deg, sync.mu_s),
+            ("dog_chamfer_deg", self.dog_chamfer_deg, sync.mu_s2),
+        ):
+            lo = math.degrees(math.atan(mu))
+            hi = math.degrees(math.atan(1.0 / mu)) if mu else 90.0
+            if not lo < beta < hi:
+                raise ParameterError(
+                    f"unilateral.{name} = {beta}: with friction {mu} it must be in "
+                    f"({lo:.2f}, {hi:.2f}) deg, or the chamfer self-locks (App. B)"
+                )
+
+
+@dataclass(frozen=True, slots=True)
+class Rig(_Validated):
+    """The test rig of ch. 7.2: couplings, torque-sensor shaft, eddy-current brake, drive.
+
+    Chain: motor -> flexible coupling -> prototype input shaft (dog gear) -> synchronizer
+    -> output shaft -> rigid coupling -> torque-sensor shaft -> flexible coupling -> brake,
+    with the encoder on the brake shaft. Motor, sleeve, ring and input-shaft inertias are
+    the [powertrain] ones (the prototype is full scale); the dog gear sits on the input
+    shaft (ratio 1).
+    """
+
+    _section = "rig"
+    k_rg: float = _a("rig_k_rg", "k_rg (prototype)", "Nm/rad")
+    k_coupling_in: float = _a("rig_k_coupling_in", "k_c1", "Nm/rad")
+    c_coupling_in: float = _a("rig_c_coupling_in", "c_c1", "Nm s/rad", lo_open=False)
+    k_sensor: float = _a("rig_k_sensor", "k_ts", "Nm/rad")
+    c_sensor: float = _a("rig_c_sensor", "c_ts", "Nm s/rad", lo_open=False)
+    j_sensor: float = _a("rig_j_sensor", "J_ts", "kg m2")
+    k_coupling_out: float = _a("rig_k_coupling_out", "k_c2", "Nm/rad")
+    c_coupling_out: float = _a("rig_c_coupling_out", "c_c2", "Nm s/rad", lo_open=False)
+    j_brake: float = _a("rig_j_brake", "J_b", "kg m2")
+    brake_rated_torque_nm: float = _a("rig_brake_rated_torque_nm", "T_b,rated", "Nm", lo_open=False)
+    brake_rated_current_a: float = _a("rig_brake_rated_current_a", "I_f,rated", "A")
+    brake_field_current_a: float = _a("rig_brake_field_current_a", "I_f", "A", lo_open=False)
+    brake_peak_speed_rpm: float = _a("rig_brake_peak_speed_rpm", "n_b,peak", "rpm")
+    brake_drag_nms: float = _a("rig_brake_drag_nms", "c_b", "Nm s/rad", lo_open=False)
+    motor_kp: float = _a("rig_motor_kp", "K_p (drive)", "Nm s/rad")
+    motor_ki: float = _a("rig_motor_ki", "K_i (drive)", "Nm/rad", lo_open=False)
+
+    def brake_peak_torque_nm(self) -> float:
+        """Peak of the torque-speed curve at this field current: T_rated (I_f / I_rated)^2."""
+        return self.brake_rated_torque_nm * (
+            self.brake_field_current_a / self.brake_rated_current_a
+        ) ** 2
+
+
+@dataclass(frozen=True, slots=True)
 class Control(_Validated):
     """Shift control of ch. 5 and 9.4: torque and speed profiles, PI loop, thresholds."""
 
@@ -283,8 +389,13 @@ class Params:
     powertrain: Powertrain = field(default_factory=Powertrain)
     road: Road = field(default_factory=Road)
     synchronizer: Synchronizer = field(default_factory=Synchronizer)
+    unilateral: Unilateral = field(default_factory=Unilateral)
+    rig: Rig = field(default_factory=Rig)
     control: Control = field(default_factory=Control)
     numerics: Numerics = field(default_factory=Numerics)
+
+    def __post_init__(self) -> None:
+        self.unilateral.check(self.synchronizer)
 
     def replace(self, **sections: dict[str, Any]) -> Params:
         """Return a copy with fields replaced: replace(control={"dspeed_rpm": 30})."""
@@ -307,6 +418,8 @@ SECTIONS: dict[str, type] = {
     "powertrain": Powertrain,
     "road": Road,
     "synchronizer": Synchronizer,
+    "unilateral": Unilateral,
+    "rig": Rig,
     "control": Control,
     "numerics": Numerics,
 }
@@ -353,7 +466,10 @@ def _apply(base: Params, overrides: dict[str, Any], source: str) -> Params:
             new_sections[section] = dataclasses.replace(current, **kwargs)
         except ParameterError as exc:
             raise ParameterError(f"{source}: {exc}") from None
-    return dataclasses.replace(base, **new_sections)
+    try:
+        return dataclasses.replace(base, **new_sections)
+    except ParameterError as exc:  # the checks across sections
+        raise ParameterError(f"{source}: {exc}") from None
 
 
 def override(params: Params, sections: dict[str, dict[str, Any]], source: str) -> Params:

@@ -7,6 +7,9 @@ import math
 from sim.jit import inline
 from sim.layout import (
     AF,
+    BRK_C,
+    BRK_T,
+    BRK_W,
     C1,
     C2,
     C3,
@@ -76,6 +79,18 @@ def road_load(w_v: float, p) -> float:
         + 0.5 * p[CD] * p[AF] * p[RHO] * v * abs(v)
     )
     return f * p[RW]
+
+
+@inline
+def brake_torque(w: float, p) -> float:
+    """Eddy-current brake torque on the rig (ch. 7.2); zero in the vehicle topology.
+
+    Near zero at standstill, rising with speed to a peak at w_peak, and with the square of
+    the field current (in BRK_T): the usual eddy-current curve 2 T_pk x / (1 + x^2),
+    x = w / w_peak, plus bearing drag. The thesis states only its shape.
+    """
+    x = w / p[BRK_W] if p[BRK_W] > 0.0 else 0.0
+    return 2.0 * p[BRK_T] * x / (1.0 + x * x) + p[BRK_C] * w
 
 
 @inline

@@ -52,6 +52,10 @@ class ShiftMetrics:
     torque_peak_nm: float
     max_jerk_mps3: float
     phases: tuple[PhaseMetrics, ...]
+    # Sleeve minus dog-gear speed when the sleeve left neutral (rpm; > 0: sleeve faster).
+    dspeed_rpm: float = float("nan")
+    failure: str = ""  # why it did not engage ("" when it did)
+    torque_channel: str = "t_halfshaft"  # what torque_peak_nm was read from
 
     @property
     def engaging_time_s(self) -> float:
@@ -73,6 +77,9 @@ class ShiftMetrics:
             "torque_peak_nm": _num(self.torque_peak_nm),
             "engaging_time_s": _num(self.engaging_time_s),
             "shift_time_s": _num(self.shift_time_s),
+            "dspeed_rpm": _num(self.dspeed_rpm),
+            "failure": self.failure or None,
+            "torque_channel": self.torque_channel,
             "phases": {
                 ph.name: {
                     "torque_peak_nm": _num(ph.torque_peak_nm),
@@ -163,12 +170,46 @@ def _window_stats(t: np.ndarray, torque: np.ndarray, jerk: np.ndarray, a: float,
     return float(np.max(np.abs(torque[m]))), float(np.max(np.abs(jerk[m])))
 
 
+def failure_reason(
+    unilateral: bool, dspeed_rpm: float, ring_travel_rad: float, opening_rad: float, t_s: float
+) -> str:
+    """Say why an engagement that started did not lock up within t_s."""
+    if unilateral and dspeed_rpm <= 0.0:
+        return (
+            f"sleeve slower than the dog gear ({dspeed_rpm:+.1f} rpm): the unilateral "
+            "Harpoon shift engages only with the sleeve faster (ch. 3.2)"
+        )
+    if unilateral and ring_travel_rad < opening_rad:
+        return (
+            f"speed difference too small ({dspeed_rpm:+.1f} rpm): the guide ring was pushed "
+            f"{ring_travel_rad * 1e3:.1f} mrad of the {opening_rad * 1e3:.1f} mrad that open "
+            "the groove"
+        )
+    return f"did not lock up within {t_s:.2f} s of leaving neutral"
+
+
+def engagement_facts(
+    channels: dict[str, np.ndarray], gear: int, t0: float, t1: float
+) -> tuple[float, float]:
+    """Speed difference (rpm) at t0 and the ring's largest deflection (rad) over [t0, t1]."""
+    t = channels["t"]
+    if not t.size or not np.isfinite(t0):
+        return float("nan"), float("nan")
+    i = min(int(np.searchsorted(t, t0)), t.size - 1)
+    dw = channels["w_sleeve"][i] - channels[f"w_dog{gear}"][i]
+    m = (t >= t0) & (t <= t1)
+    travel = float(np.max(np.abs(channels["ring_deflection"][m]))) if m.any() else 0.0
+    return float(dw * 30.0 / np.pi), travel
+
+
 def shift_metrics(
     channels: dict[str, np.ndarray],
     events: list[Event],
     gears: tuple[int, ...],
     post_s: float,
     rigid_gain: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    unilateral: bool = False,
+    opening_rad: float = 0.0,
 ) -> list[ShiftMetrics]:
     """Split the run into shifts by their phase events and measure each one.
 
@@ -192,7 +233,19 @@ def shift_metrics(
             # The run ended before this shift began: report it, not engaged.
             nan = float("nan")
             out.append(
-                ShiftMetrics(gears[k], gears[k + 1], False, nan, nan, nan, nan, nan, nan, ())
+                ShiftMetrics(
+                    gears[k],
+                    gears[k + 1],
+                    False,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    nan,
+                    (),
+                    failure="the run ended before this shift began",
+                )
             )
             continue
         starts: dict[str, float] = {}
@@ -230,6 +283,17 @@ def shift_metrics(
             tp, jm = _window_stats(t, dynamic, jerk, t_lock, min(t_lock + post_s, t_end_run))
         else:
             tp, jm = float("nan"), float("nan")
+        t_stop = starts.get("0", t_end_run) if engaged else t_end_run
+        dspeed, travel = engagement_facts(channels, gears[k + 1], t_iv, t_stop)
+        failure = (
+            ""
+            if engaged
+            else (
+                failure_reason(unilateral, dspeed, travel, opening_rad, t_end_run - t_iv)
+                if "IV" in starts
+                else "the run ended before the sleeve left neutral"
+            )
+        )
         out.append(
             ShiftMetrics(
                 from_gear=gears[k],
@@ -242,6 +306,8 @@ def shift_metrics(
                 torque_peak_nm=tp,
                 max_jerk_mps3=jm,
                 phases=tuple(phases),
+                dspeed_rpm=dspeed,
+                failure=failure,
             )
         )
     return out

@@ -8,23 +8,36 @@ import numpy as np
 
 from sim import layout as L
 from sim.params import ParameterError, Params
-from sim.powertrain import road_load
+from sim.powertrain import brake_torque, road_load
 
 PROFILES = ("step", "bump")
 
 
+DIRECTIONS = ("sleeve-faster", "sleeve-slower")
+
+
 @dataclass(frozen=True, slots=True)
 class Scenario:
-    """One or more gear shifts of the vehicle powertrain.
+    """One or more gear shifts of the vehicle powertrain, or one engagement on the rig.
 
-    ``gears`` is the path, 1-based: (1, 2) is a 1->2 upshift, (1, 2, 3, 2, 1) the
+    Vehicle: ``gears`` is the path, 1-based: (1, 2) is a 1->2 upshift, (1, 2, 3, 2, 1) the
     multi-shift of Figs. 6.4-6.8. The run starts engaged in ``gears[0]`` with the motor at
     ``motor_rpm`` delivering the demand torque, the first shift begins after ``lead_s``
     and each later one no earlier than ``spacing_s`` after the one before.
+
+    Rig (ch. 7.2): engaged at ``motor_rpm`` for ``lead_s``, released, the motor moved by the
+    speed difference (control.dspeed_rpm, ``direction`` says which side is faster), held
+    for ``settle_s``, and the valve fired; the run ends ``tail_s`` after lock-up or
+    ``engage_timeout_s`` after firing. ``gears`` defaults to (1,), the rig's one gear.
     """
 
-    gears: tuple[int, ...] = (1, 2)
+    gears: tuple[int, ...] = ()
     motor_rpm: float = 1800.0
+    topology: str = "vehicle"
+    synchronizer: str = "bilateral"
+    direction: str = "sleeve-faster"
+    settle_s: float = 0.1
+    engage_timeout_s: float = 1.0
     profile: str = "step"
     restore: bool = True
     lead_s: float = 0.05
@@ -34,7 +47,27 @@ class Scenario:
     params: Params = field(default_factory=Params)
 
     def __post_init__(self) -> None:
-        if len(self.gears) < 2:
+        for name, allowed in (
+            ("topology", L.TOPOLOGIES),
+            ("synchronizer", L.VARIANTS),
+            ("direction", DIRECTIONS),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ParameterError(
+                    f"scenario.{name} = {getattr(self, name)!r}: must be one of "
+                    f"{', '.join(allowed)}"
+                )
+        if not self.gears:
+            object.__setattr__(self, "gears", (1,) if self.topology == "rig" else (1, 2))
+        if self.topology == "rig":
+            if self.gears != (1,):
+                raise ParameterError(
+                    f"scenario.gears = {self.gears!r}: the rig has one gear, (1,)"
+                )
+            for name in ("settle_s", "engage_timeout_s"):
+                if not getattr(self, name) > 0.0:
+                    raise ParameterError(f"scenario.{name} = {getattr(self, name)}: must be > 0 s")
+        elif len(self.gears) < 2:
             raise ParameterError(f"scenario.gears = {self.gears!r}: need at least two gears")
         for g in self.gears:
             if g not in (1, 2, 3):
@@ -60,8 +93,8 @@ class Scenario:
 
     @property
     def n_shifts(self) -> int:
-        """Number of shifts in the path."""
-        return len(self.gears) - 1
+        """Number of shifts in the path (engagements, on the rig)."""
+        return 1 if self.topology == "rig" else len(self.gears) - 1
 
     @property
     def duration_s(self) -> float:
@@ -79,7 +112,7 @@ class Scenario:
 
 def packed_params(scenario: Scenario) -> np.ndarray:
     """Kernel parameter vector for this scenario."""
-    p = L.pack(scenario.params)
+    p = L.pack(scenario.params, scenario.topology, scenario.synchronizer)
     p[L.PROFILE] = float(PROFILES.index(scenario.profile))
     p[L.RESTORE] = 1.0 if scenario.restore else 0.0
     return p
@@ -114,9 +147,10 @@ def engaged_state(
 ) -> tuple[np.ndarray, np.ndarray]:
     """State and discrete state engaged in ``gear`` (0-based), quasi-steady under the torque.
 
-    The whole driveline accelerates uniformly under the motor torque and the road load;
-    each shaft's twist carries the torque that acceleration needs, so the run does not
-    start with a spurious torsional transient.
+    Vehicle: the whole driveline accelerates uniformly under the motor torque and the road
+    load; each shaft's twist carries the torque that acceleration needs, so the run does
+    not start with a spurious torsional transient. Rig: steady speed, the motor's speed
+    loop holding the brake torque (``motor_torque_nm`` is ignored).
     """
     y = np.zeros(L.NX)
     d = np.zeros(L.ND)
@@ -125,43 +159,62 @@ def engaged_state(
     w_gin = motor_rad_s
     w_s = w_gin / gam
     w_v = w_s / gd
-    ratios = p[L.G1 : L.G1 + 3]
-    j_tot = rigid_inertia(p, gear)
-    t_load = road_load(w_v, p)
-    net = (motor_torque_nm - p[L.CM] * w_gin) * gam * gd - p[L.CT] * w_v - t_load
-    alpha_v = net / j_tot
-    t_hv = p[L.J_V] * alpha_v + t_load
-    t_half = t_hv + p[L.J_H] * alpha_v
-    t_sl = (t_half + p[L.J_DOUT] * alpha_v + p[L.CT] * w_v) / gd
-    t_gin = motor_torque_nm - p[L.CM] * w_gin - p[L.J_M] * alpha_v * gd * gam
-    y[L.TH_V] = 0.0
-    y[L.TH_H] = t_hv / p[L.K4]
-    y[L.TH_DOUT] = y[L.TH_H] + t_half / p[L.K3]
+    if p[L.TOPO] == L.TOPO_RIG:
+        w_v = 0.0  # the vehicle is cut off; the brake rotor turns with the output shaft
+        t_half = brake_torque(w_s, p)  # eq. 4.3 at steady speed: the coupling holds the brake
+        t_sl = t_half
+        t_gin = t_sl * gam
+        motor_torque_nm = t_gin + p[L.CM] * w_gin
+        y[L.TH_H] = 0.0
+        y[L.TH_DOUT] = t_half / p[L.K3]
+        w_h = w_s
+    else:
+        j_tot = rigid_inertia(p, gear)
+        t_load = road_load(w_v, p)
+        net = (motor_torque_nm - p[L.CM] * w_gin) * gam * gd - p[L.CT] * w_v - t_load
+        alpha_v = net / j_tot
+        t_hv = p[L.J_V] * alpha_v + t_load
+        t_half = t_hv + p[L.J_H] * alpha_v
+        t_sl = (t_half + p[L.J_DOUT] * alpha_v + p[L.CT] * w_v) / gd
+        t_gin = motor_torque_nm - p[L.CM] * w_gin - p[L.J_M] * alpha_v * gd * gam
+        y[L.TH_V] = 0.0
+        y[L.TH_H] = t_hv / p[L.K4]
+        y[L.TH_DOUT] = y[L.TH_H] + t_half / p[L.K3]
+        w_h = w_v
     y[L.TH_S] = gd * y[L.TH_DOUT] + t_sl / p[L.K2]
-    # Prong against the ring flank and against the driving (near) flank of the dog
-    # groove it slid into; the ring stays deflected by theta_c + theta'_g, never past its
-    # travel stop (docs/model.md, "engaged geometry").
-    delta = min(p[L.THC] + p[L.THD], p[L.RTRAV])
-    u = p[L.CR] + delta
+    if p[L.VARIANT] == L.VAR_UNILATERAL:
+        # Prong in the groove against its near flank, the ring pushed on by the prong
+        # (phi = P): deflected by g0 + w_dc (docs/model.md, "unilateral geometry").
+        delta = p[L.U_G0] + p[L.U_WDC]
+        u = p[L.PITCH] + delta
+        stage = 7.0
+    else:
+        # Prong against the ring flank and against the driving (near) flank of the dog
+        # groove it slid into; the ring stays deflected by theta_c + theta'_g, never past
+        # its travel stop (docs/model.md, "engaged geometry").
+        delta = min(p[L.THC] + p[L.THD], p[L.RTRAV])
+        u = p[L.CR] + delta
+        stage = 6.0
     theta_g = y[L.TH_S] - u
     y[L.TH_GIN] = gam * theta_g
     y[L.TH_M] = y[L.TH_GIN] + t_gin / p[L.K1]
     for j in range(3):
-        y[L.TH_R + j] = y[L.TH_GIN] / ratios[j]
-        y[L.W_R + j] = w_gin / ratios[j]
+        y[L.TH_R + j] = y[L.TH_GIN] * p[L.IG1 + j]
+        y[L.W_R + j] = w_gin * p[L.IG1 + j]
     y[L.TH_R + gear] = theta_g + delta
+    y[L.W_R + gear] = w_s
     y[L.X_S] = p[L.XMAX]
     y[L.W_M] = w_gin
     y[L.W_GIN] = w_gin
     y[L.W_S] = w_s
-    y[L.W_DOUT] = w_v
-    y[L.W_H] = w_v
+    y[L.W_DOUT] = w_h
+    y[L.W_H] = w_h
     y[L.W_V] = w_v
     d[L.D_GEAR] = gear
     d[L.D_LOCK] = 1.0
     d[L.D_MODE] = L.M_BOTTOM
     d[L.D_SIDE] = 1.0
-    d[L.D_STAGE] = 6.0
+    d[L.D_STAGE] = stage
     d[L.D_FDIR] = 1.0
     d[L.D_TM] = motor_torque_nm
     d[L.D_TGOAL] = motor_torque_nm

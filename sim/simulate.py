@@ -50,6 +50,10 @@ def _record_every(p: np.ndarray, sample_period_s: float) -> int:
 
 def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None = None) -> Result:
     """Run a shift scenario to the end of its last shift (plus a short tail)."""
+    if scenario.topology == "rig":
+        from sim.rig import simulate_rig  # the rig drives this module's Plant
+
+        return simulate_rig(scenario, progress)
     p = packed_params(scenario)
     gear0 = scenario.gears[0] - 1
     y, d = engaged_state(
@@ -89,7 +93,13 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     )
     gains = (rigid_halfshaft_gain(p, 0), rigid_halfshaft_gain(p, 1), rigid_halfshaft_gain(p, 2))
     res.shifts = shift_metrics(
-        channels, events, scenario.gears, scenario.params.numerics.post_lock_window_s, gains
+        channels,
+        events,
+        scenario.gears,
+        scenario.params.numerics.post_lock_window_s,
+        gains,
+        unilateral=p[L.VARIANT] == L.VAR_UNILATERAL,
+        opening_rad=p[L.U_G0],
     )
     return res
 
@@ -133,18 +143,21 @@ class Plant:
         topology: str = "vehicle",
         synchronizer: str = "bilateral",
     ) -> None:
-        if topology != "vehicle" or synchronizer != "bilateral":
-            raise ValueError(
-                f"topology={topology!r}, synchronizer={synchronizer!r}: only the vehicle "
-                "topology with the bilateral synchronizer is implemented so far"
-            )
+        """Start engaged in ``gear`` at ``motor_rpm``.
+
+        Vehicle: the motor in torque mode at ``motor_torque_nm``. Rig: the drive's speed
+        loop holding ``motor_rpm`` against the brake.
+        """
         self.topology = topology
         self.synchronizer = synchronizer
         self.params = params or Params()
-        self._p = L.pack(self.params)
+        self._p = L.pack(self.params, topology, synchronizer)
         self._pk = kernel_params(self._p)
-        if gear not in (1, 2, 3):
-            raise ValueError(f"gear = {gear!r}: gears are 1, 2, 3")
+        if gear not in (1, 2, 3) or (topology == "rig" and gear != 1):
+            raise ValueError(
+                f"gear = {gear!r}: gears are 1, 2, 3" + (" (the rig has gear 1 only)" if
+                topology == "rig" else "")
+            )
         self._y, self._d = engaged_state(
             self._p, gear - 1, motor_rpm * math.pi / 30.0, motor_torque_nm
         )
@@ -152,6 +165,11 @@ class Plant:
         self._d[L.D_TM_EXT] = motor_torque_nm
         self._d[L.D_FEXT] = 1.0
         self._d[L.D_TLIM_EXT] = self._p[L.TLIM]
+        if topology == "rig":
+            # On the rig the drive's speed loop holds the speed, as at the start of a test.
+            self._d[L.D_EXT] = L.EXT_SPEED
+            self._d[L.D_WCMD] = motor_rpm * math.pi / 30.0
+            self._d[L.D_INTEG] = self._d[L.D_TM] / self._p[L.KI] if self._p[L.KI] > 0 else 0.0
         self._t = 0.0
         self._every = _record_every(
             self._p, sample_period_s or self.params.numerics.sample_period_s
@@ -225,22 +243,31 @@ class Plant:
                 f"dt_s = {dt_s!r}: must be a positive whole number of integrator steps ({dt:g} s)"
             )
         buf = rec if rec is not None else self._rec
-        self._t, _k = run(
+        self.advance(n, buf, 0)
+        return self.outputs()
+
+    def advance(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
+        """Advance by n_steps integrator steps, recording rows into rec from row k_rec.
+
+        Return the next free row. Rows are written every sample period of the plant's
+        clock, as simulate() writes them; rows past the end of rec are not written.
+        """
+        self._t, k = run(
             self._y,
             self._d,
             self._pk,
             self._t,
-            n,
+            n_steps,
             self._every,
-            buf,
-            0,
+            rec,
+            k_rec,
             self._ev,
             self._cnt,
             self._none,
             self._none,
         )
         check_finite(self._y, self._t)
-        return self.outputs()
+        return int(k)
 
     def events(self) -> list[Event]:
         """Stage, lock and nudge events since the plant was made."""
@@ -251,6 +278,7 @@ class Plant:
         y, d, p = self._y, self._d, self._p
         g = int(d[L.D_GEAR])
         gam = p[L.G1 + g] if g >= 0 else 1.0
+        rig = p[L.TOPO] == L.TOPO_RIG
         return PlantOutputs(
             t_s=self._t,
             motor_rad_s=float(y[L.W_M]),
@@ -264,7 +292,8 @@ class Plant:
             locked=bool(d[L.D_LOCK] > 0.0),
             motor_torque_nm=float(d[L.D_TM]),
             sensor_torque_nm=float(pt.t_output(y, p)),
-            encoder_angle_rad=float(y[L.TH_S]),
-            encoder_rad_s=float(y[L.W_S]),
+            # Vehicle: on the output shaft. Rig: on the brake shaft (ch. 7.2).
+            encoder_angle_rad=float(y[L.TH_H] if rig else y[L.TH_S]),
+            encoder_rad_s=float(y[L.W_H] if rig else y[L.W_S]),
             shift_force=float(d[L.D_FDIR]),
         )

@@ -78,6 +78,7 @@ from sim.layout import (
     TPRE1,
     TQ1,
     V_S,
+    VARIANT,
     W_GIN,
     W_R,
     W_S,
@@ -86,6 +87,13 @@ from sim.layout import (
     X_S,
     XMAX,
 )  # fmt: skip
+from sim.unilateral import (
+    axial_u,
+    begin_engagement_u,
+    label_u,
+    ring_spring_u,
+    sync_torques_u,
+)
 
 # Relative speed (rad/s) over which flat-face friction reaches its full value.
 _W_EPS = 0.01
@@ -101,6 +109,8 @@ def _sign(v: float) -> float:
 @inline
 def ring_spring(y, p, g: int) -> float:
     """Torque of the torque springs and travel stop on ring g, T_rg + D T_pre (eqs. 9.6, 9.9)."""
+    if p[VARIANT] > 0.0:
+        return ring_spring_u(y, p, g)
     ig = p[IG1 + g]
     delta = y[TH_R + g] - y[TH_GIN] * ig
     ddelta = y[W_R + g] - y[W_GIN] * ig
@@ -134,6 +144,8 @@ def angles(y, d, p, g: int):
 @inline
 def sync_torques(y, d, p):
     """Contact torques (on sleeve, on target ring, on target dog gear) of eqs. 9.10-9.22."""
+    if p[VARIANT] > 0.0:
+        return sync_torques_u(y, d, p)
     g = int(d[D_GEAR])
     if g < 0 or d[D_LOCK] > 0.0 or y[X_S] <= p[X1]:
         return 0.0, 0.0, 0.0
@@ -200,6 +212,10 @@ def begin_engagement(y, d, p, g: int) -> None:
     The prong starts ring_phase_rad[g] from the groove centre, counted positive in the
     direction it moves relative to the ring. simulate() and the Plant both start here.
     """
+    d[D_HEADT] = 0.0
+    if p[VARIANT] > 0.0:
+        begin_engagement_u(y, d, p, g)
+        return
     sgn = 1.0 if y[W_GIN] * p[IG1 + g] >= y[W_S] else -1.0
     d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] + sgn * p[RING_PHASE + g]
     d[D_KG] = 0.0
@@ -236,7 +252,12 @@ def lock(y, d, p, g: int) -> None:
 
 @inline
 def label(y, d, p):
-    """Stage 0-6 and sub-state (0 none, 1 a, 2 b, 3 c) of Table 9.1 for the present state."""
+    """Stage 0-6 and sub-state (0 none, 1 a, 2 b, 3 c) of Table 9.1 for the present state.
+
+    For the unilateral variant: its phase 1-7 (ch. 4.3), sub-state 0.
+    """
+    if p[VARIANT] > 0.0:
+        return label_u(y, d, p)
     g = int(d[D_GEAR])
     x = y[X_S]
     if d[D_LOCK] > 0.0:
@@ -283,7 +304,7 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
         # Stage 6: enforce eq. 9.26 exactly against round-off.
         y[W_S] = y[W_GIN] * p[IG1 + g]
         y[W_R + g] = y[W_S]
-        if d[D_STAGE] != 6.0:
+        if d[D_STAGE] != (7.0 if p[VARIANT] > 0.0 else 6.0):
             _relabel(y, d, p, t, ev, cnt)
         return
     fdir = d[D_FDIR]
@@ -306,6 +327,32 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
         return
     # From here the shift force pushes or is off: either way the teeth stop the prong.
     fa = p[FA] * fdir if fdir > 0.0 else 0.0
+    if p[VARIANT] > 0.0:
+        mode = axial_u(y, d, p, fa)
+    else:
+        mode = _axial_bilateral(y, d, p, fa)
+    # A prong held on a ring or dog tooth (head or chamfer) is blocked: the sleeve is not
+    # advancing, which is all a controller can see. The shift control counts how long
+    # (head-on-head, Fig. 9.3f).
+    if mode == M_RHEAD or mode == M_RCHAM or mode == M_DHEAD or mode == M_DCHAM:
+        d[D_HEADT] += p[DT]
+    else:
+        d[D_HEADT] = 0.0
+    du = y[W_S] - y[W_GIN] * p[IG1 + g]
+    if mode == M_BOTTOM:
+        if abs(du) < p[LOCK_TOL] or du * d[D_DWPREV] < 0.0:
+            lock(y, d, p, g)  # z5.5 / z5.6 / z5.7; phase 7 (eq. 4.32)
+            _log(ev, cnt, t, EV_LOCK, float(g + 1))
+    d[D_DWPREV] = du
+    _relabel(y, d, p, t, ev, cnt)
+
+
+@inline
+def _axial_bilateral(y, d, p, fa: float) -> int:
+    """Table 9.1 transitions of the sleeve's axial mode; return the new mode."""
+    g = int(d[D_GEAR])
+    mode = int(d[D_MODE])
+    x = y[X_S]
     pitch = p[PITCH]
     raw = y[TH_S] - y[TH_R + g] - d[D_PHI0 + g]
     if mode == M_NEUTRAL or mode == M_RHEAD or (mode == M_FREE and x <= p[X1]):
@@ -393,22 +440,7 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     y[X_S] = x
     y[V_S] = v
     d[D_MODE] = mode
-    # A prong held on a ring or dog tooth (head or chamfer) is blocked: the sleeve is not
-    # advancing, which is all a controller can see. The shift control counts how long
-    # (head-on-head, Fig. 9.3f).
-    if mode == M_RHEAD or mode == M_RCHAM or mode == M_DHEAD or mode == M_DCHAM:
-        d[D_HEADT] += p[DT]
-    else:
-        d[D_HEADT] = 0.0
-    if mode == M_BOTTOM:
-        dw = du
-        if abs(dw) < p[LOCK_TOL] or dw * d[D_DWPREV] < 0.0:
-            lock(y, d, p, g)  # z5.5 / z5.6 / z5.7
-            _log(ev, cnt, t, EV_LOCK, float(g + 1))
-        d[D_DWPREV] = dw
-    else:
-        d[D_DWPREV] = du
-    _relabel(y, d, p, t, ev, cnt)
+    return mode
 
 
 @inline

@@ -1,0 +1,168 @@
+"""One engagement on the test rig of ch. 7.2, done the bench's way, on the Plant.
+
+Engaged at a speed, released, the motor moved by the speed difference under its own
+speed controller, the valve fired, and the engagement watched until lock-up. This drives
+the same Plant (and so the same compiled kernel) the bench steps; only the sequence is
+scripted here, in ticks of one millisecond, as a bench would.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from sim import layout as L
+from sim.result import Event, Result, ShiftMetrics, engagement_facts, failure_reason
+from sim.scenario import Scenario
+from sim.simulate import Plant, SimulationError
+
+_TICK_S = 1e-3
+# The sleeve is back in neutral within this after a release (it takes ~50 ms at 38 N).
+_RELEASE_TIMEOUT_S = 0.5
+# The drive has reached its new speed when within this of the command (rpm).
+_SPEED_TOL_RPM = 0.5
+_SPEED_TIMEOUT_S = 2.0
+
+
+def simulate_rig(
+    scenario: Scenario, progress: Callable[[float, float], None] | None = None
+) -> Result:
+    """Run one rig engagement; the torque reported is the torque-sensor shaft's."""
+    prm = scenario.params
+    plant = Plant(
+        prm,
+        gear=1,
+        motor_rpm=scenario.motor_rpm,
+        topology="rig",
+        synchronizer=scenario.synchronizer,
+    )
+    p = plant._p
+    dt = p[L.DT]
+    every = plant._every
+    tick = max(every, round(_TICK_S / dt / every) * every)  # whole sample periods
+    t_max = (
+        scenario.max_duration_s
+        if scenario.max_duration_s > 0.0
+        else scenario.lead_s
+        + _RELEASE_TIMEOUT_S
+        + _SPEED_TIMEOUT_S
+        + scenario.settle_s
+        + scenario.engage_timeout_s
+        + scenario.tail_s
+    )
+    rec = np.empty((int(t_max / (dt * every)) + 2, L.NCH))
+    k = 0
+    steps: list[Event] = []
+
+    def run_for(
+        seconds: float,
+        until: Callable[[], bool] | None = None,
+        each: Callable[[], None] | None = None,
+    ) -> bool:
+        """Tick for seconds, or until until() holds (then return True); each() every tick."""
+        nonlocal k
+        n_ticks = max(1, round(seconds / (tick * dt)))
+        for _ in range(n_ticks):
+            if plant.t_s + tick * dt > t_max + 1e-12:
+                return False
+            if each is not None:
+                each()
+            k = plant.advance(tick, rec, k)
+            if progress is not None:
+                progress(plant.t_s, t_max)
+            if until is not None and until():
+                return True
+        return until is None
+
+    def mark(value: str) -> None:
+        steps.append(Event(plant.t_s, "step", value))
+
+    run_for(scenario.lead_s)
+    mark("release")
+    t_release = plant.t_s
+    plant.command(shift_force=-1.0)
+    if not run_for(_RELEASE_TIMEOUT_S, lambda: plant._d[L.D_MODE] == L.M_NEUTRAL):
+        raise SimulationError(
+            f"the sleeve did not reach neutral within {_RELEASE_TIMEOUT_S} s of the release"
+        )
+    plant.command(shift_force=0.0)
+    # Set the speed difference against the output side as the encoder sees it: the drive
+    # follows the coasting brake shaft, offset by the difference, until the valve fires.
+    # dw: output side minus motor side, > 0 with the sleeve faster.
+    sign = 1.0 if scenario.direction == "sleeve-faster" else -1.0
+    dw = sign * prm.control.dspeed_rpm * math.pi / 30.0
+    mark(f"speed difference {sign * prm.control.dspeed_rpm:+g} rpm")
+
+    tol = _SPEED_TOL_RPM * math.pi / 30.0
+
+    def follow() -> None:
+        plant.command(motor_speed_rpm=(plant._y[L.W_H] - dw) * 30.0 / math.pi)
+
+    def settled() -> bool:
+        return abs(plant._y[L.W_H] - plant._y[L.W_M] - dw) < tol
+
+    run_for(_SPEED_TIMEOUT_S, settled, follow)
+    run_for(scenario.settle_s, each=follow)
+    mark("fire")
+    t_fire = plant.t_s
+    plant.command(shift_force=1.0)
+    locked = run_for(scenario.engage_timeout_s, lambda: plant._d[L.D_LOCK] > 0.0)
+    t_lock = plant.t_s if locked else float("nan")
+    if locked:
+        run_for(scenario.tail_s)
+    mark("end")
+    channels = {name: rec[:k, i].copy() for i, (name, _) in enumerate(L.CHANNELS)}
+    units = dict(L.CHANNELS)
+    # What the rig measures, under the rig's names: the torque-sensor shaft carries the
+    # output-shaft slot, the brake the hub slot (sim.layout.pack).
+    channels["t_sensor"], units["t_sensor"] = channels["t_outshaft"], "Nm"
+    channels["w_brake"], units["w_brake"] = channels["w_hub"], "rad/s"
+    events = sorted(plant.events() + steps, key=lambda e: e.t_s)
+    res = Result(channels=channels, units=units, events=events)
+    res.shifts = [
+        _metrics(channels, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)
+    ]
+    return res
+
+
+def _metrics(
+    ch: dict[str, np.ndarray],
+    t_release: float,
+    t_fire: float,
+    t_lock: float,
+    t_end: float,
+    p: np.ndarray,
+    scenario: Scenario,
+    locked: bool,
+) -> ShiftMetrics:
+    """The rig's engagement metrics: torque-sensor peak, engaging time, speed difference."""
+    t = ch["t"]
+    post = scenario.params.numerics.post_lock_window_s
+    stop = min(t_lock + post, t_end) if locked else t_end
+    window = (t >= t_fire) & (t <= stop)
+    peak = float(np.max(np.abs(ch["t_outshaft"][window]))) if window.any() else float("nan")
+    dspeed, travel = engagement_facts(ch, 1, t_fire, stop)
+    failure = (
+        ""
+        if locked
+        else failure_reason(
+            p[L.VARIANT] == L.VAR_UNILATERAL, dspeed, travel, p[L.U_G0], t_end - t_fire
+        )
+    )
+    return ShiftMetrics(
+        from_gear=0,
+        to_gear=1,
+        engaged=locked,
+        start_s=t_release,
+        engage_start_s=t_fire,
+        lock_s=t_lock,
+        end_s=t_end,
+        torque_peak_nm=peak,
+        max_jerk_mps3=float("nan"),  # no vehicle on the rig
+        phases=(),
+        dspeed_rpm=dspeed,
+        failure=failure,
+        torque_channel="t_sensor",
+    )
