@@ -30,6 +30,14 @@ from calibration import (
     read_points_csv,
 )
 from calibration.file import fit_summary
+from calibration.points import write_points_csv
+from calibration.settle import (
+    DEFAULT_STD_THRESHOLD_V,
+    DEFAULT_WINDOW_S,
+    read_marks_csv,
+    read_samples_csv,
+    settle_points,
+)
 
 calibrate_app = typer.Typer(
     help="Calibrate the telemetry torque sensor from dead-weight steps (thesis ch. 7.2.1).",
@@ -191,6 +199,80 @@ def check_cmd(
         console.print(f"[bold yellow]warning:[/] {warning}")
         raise typer.Exit(1)
     typer.echo(f"{cal_file}: {cal.id} ok (sensor {cal.sensor_id}, created {cal.created})")
+
+
+@calibrate_app.command("settle")
+def settle_cmd(
+    samples_csv: Annotated[Path, typer.Argument(help="Raw samples: columns t_s, voltage_v.")],
+    marks_csv: Annotated[
+        Path, typer.Argument(help="Operator marks: t_s, mass_kg or torque_nm, [series].")
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Points CSV to write (input of calibrate fit).")
+    ] = Path("points.csv"),
+    window_s: Annotated[
+        float, typer.Option("--window-s", help="Settle window (s).")
+    ] = DEFAULT_WINDOW_S,
+    threshold_v: Annotated[
+        float, typer.Option("--threshold-v", help="Largest std of a settled window (V).")
+    ] = DEFAULT_STD_THRESHOLD_V,
+) -> None:
+    """Turn a recorded sample stream and the operator's marks into settled points.
+
+    Each mark starts a step that lasts until the next one. A step is settled from the first
+    sample after which every --window-s window has a std within --threshold-v; its point
+    is the mean of its last window. Unsettled steps are listed with the reason and left
+    out; with no settled step nothing is written (exit 2).
+    """
+    if not out.resolve().parent.is_dir():
+        _fail(f"--out {out}: the folder {out.resolve().parent} does not exist")
+    try:
+        t, v = read_samples_csv(samples_csv)
+        steps = read_marks_csv(marks_csv)
+        res = settle_points(t, v, steps, window_s=window_s, std_threshold_v=threshold_v)
+    except PointsError as exc:
+        _fail(str(exc))
+        return
+    table = Table(title=f"steps ({window_s:g} s window, {threshold_v * 1e3:g} mV threshold)")
+    for col in ("step", "t [s]", "load", "series", "V", "std [mV]", "settled after", "status"):
+        table.add_column(col, justify="right")
+    settled = iter(zip(res.points, res.settle_time_s, strict=True))
+    rejected = {r.index: r.reason for r in res.rejected}
+    for i, step in enumerate(steps):
+        load = (
+            f"{step.mass_kg:g} kg" if step.mass_kg is not None else f"{step.known_torque_nm:g} Nm"
+        )
+        if i in rejected:
+            table.add_row(
+                str(i), f"{step.t_s:g}", load, step.series, "-", "-", "-", f"[red]{rejected[i]}[/]"
+            )
+            continue
+        p, after = next(settled)
+        std = "-" if p.voltage_std_v is None else f"{p.voltage_std_v * 1e3:.3g}"
+        table.add_row(
+            str(i),
+            f"{step.t_s:g}",
+            load,
+            step.series,
+            f"{p.voltage_v:.5f}",
+            std,
+            f"{after:.2f} s",
+            "ok",
+        )
+    Console().print(table)
+    if not res.points:
+        _fail(f"{samples_csv}: no step settled; nothing written")
+    try:
+        write_points_csv(
+            res.points,
+            out,
+            comment=f"settled from {samples_csv} and {marks_csv} ({window_s:g} s window, "
+            f"{threshold_v:g} V threshold)\nbar, g and uncertainties: calibrate fit options",
+            with_reference=False,
+        )
+    except OSError as exc:
+        _fail(f"cannot write {exc.filename}: {exc.strerror}")
+    console.print(f"{len(res.points)} points written to {out}, {len(res.rejected)} steps rejected")
 
 
 def _load(path: Path) -> CalibrationFile:

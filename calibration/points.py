@@ -229,8 +229,21 @@ def read_points_csv(path: Path | str, defaults: PointDefaults | None = None) -> 
     ``u_bar_length_m``, ``u_bar_angle_deg``, ``u_g_mps2``. An empty optional field takes
     the default. With both mass and torque given, the torque must equal m g L cos(theta).
     """
-    path = Path(path)
     defaults = defaults or PointDefaults()
+    path, rows = read_csv_rows(path, COLUMNS, ("voltage_v", ("mass_kg", "torque_nm")))
+    return [_parse_row(raw, where, defaults) for where, raw in rows]
+
+
+def read_csv_rows(
+    path: Path | str, columns: Sequence[str], required: Sequence[str | tuple[str, ...]]
+) -> tuple[Path, list[tuple[str, dict[str, str]]]]:
+    """Read a CSV with a header row into (where, {column: text}) per data row.
+
+    Lines starting with '#' and blank lines are skipped; ``where`` is "FILE row LINE".
+    Every column must be one of ``columns``; each entry of ``required`` is a column or a
+    tuple of which at least one must be present.
+    """
+    path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
@@ -238,41 +251,43 @@ def read_points_csv(path: Path | str, defaults: PointDefaults | None = None) -> 
     except UnicodeDecodeError:
         raise PointsError(f"{path}: not a UTF-8 text file") from None
     numbered = [
-        (i, line) for i, line in enumerate(text.splitlines(), 1) if not line.startswith("#")
+        (i, line)
+        for i, line in enumerate(text.splitlines(), 1)
+        if line.strip() and not line.startswith("#")
     ]
-    numbered = [(i, line) for i, line in numbered if line.strip()]
     if not numbered:
-        raise PointsError(f"{path}: no header row (expected columns such as voltage_v,mass_kg)")
+        raise PointsError(f"{path}: no header row (expected columns {', '.join(columns)})")
     rows = list(csv.reader(line for _, line in numbered))
     header = [h.strip() for h in rows[0]]
-    head_line = numbered[0][0]
-    unknown = [h for h in header if h not in COLUMNS]
+    head = f"{path} line {numbered[0][0]}"
+    unknown = [h for h in header if h not in columns]
     if unknown:
-        raise PointsError(
-            f"{path} line {head_line}: unknown column {unknown[0]!r}; allowed: {', '.join(COLUMNS)}"
-        )
+        raise PointsError(f"{head}: unknown column {unknown[0]!r}; allowed: {', '.join(columns)}")
     if len(set(header)) != len(header):
-        raise PointsError(f"{path} line {head_line}: a column appears twice")
-    if "voltage_v" not in header or not {"mass_kg", "torque_nm"} & set(header):
-        raise PointsError(
-            f"{path} line {head_line}: need a voltage_v column and a mass_kg or torque_nm column"
-        )
-    points = []
+        raise PointsError(f"{head}: a column appears twice")
+    for need in required:
+        options = (need,) if isinstance(need, str) else need
+        if not set(options) & set(header):
+            raise PointsError(f"{head}: need a {' or '.join(options)} column")
+    out = []
     for (line_no, _), row in zip(numbered[1:], rows[1:], strict=True):
         where = f"{path} row {line_no}"
         if len(row) != len(header):
             raise PointsError(f"{where}: {len(row)} fields, the header has {len(header)}")
-        points.append(_parse_row(dict(zip(header, row, strict=True)), where, defaults))
-    if not points:
+        out.append((where, dict(zip(header, row, strict=True))))
+    if not out:
         raise PointsError(f"{path}: no data rows")
-    return points
+    return path, out
 
 
-def _parse_row(raw: dict[str, str], where: str, d: PointDefaults) -> CalPoint:
+def float_fields(
+    raw: dict[str, str], where: str, skip: Sequence[str] = ("series", "n_samples")
+) -> dict[str, float]:
+    """Parse the non-empty fields of a row as finite floats; errors name row and column."""
     values: dict[str, float] = {}
     for col, text in raw.items():
         text = text.strip()
-        if col in ("series", "n_samples") or not text:
+        if col in skip or not text:
             continue
         try:
             v = float(text)
@@ -281,6 +296,19 @@ def _parse_row(raw: dict[str, str], where: str, d: PointDefaults) -> CalPoint:
         if not math.isfinite(v):
             raise PointsError(f"{where}, column {col}: {text!r} is not a finite number")
         values[col] = v
+    return values
+
+
+def parse_series(raw: dict[str, str], where: str) -> Series:
+    """Return the row's series (default loading); an unknown name is an error."""
+    series = raw.get("series", "").strip() or "loading"
+    if series not in SERIES:
+        raise PointsError(f"{where}, column series: {series!r}; allowed: {', '.join(SERIES)}")
+    return series
+
+
+def _parse_row(raw: dict[str, str], where: str, d: PointDefaults) -> CalPoint:
+    values = float_fields(raw, where)
     if "voltage_v" not in values:
         raise PointsError(f"{where}, column voltage_v: empty")
     if "mass_kg" not in values and "torque_nm" not in values:
@@ -290,9 +318,7 @@ def _parse_row(raw: dict[str, str], where: str, d: PointDefaults) -> CalPoint:
     angle = values.get("bar_angle_deg", d.bar_angle_deg)
     if not -90.0 < angle < 90.0:
         raise PointsError(f"{where}, column bar_angle_deg: {angle:g} is outside (-90, 90) degrees")
-    series = raw.get("series", "").strip() or "loading"
-    if series not in SERIES:
-        raise PointsError(f"{where}, column series: {series!r}; allowed: {', '.join(SERIES)}")
+    series = parse_series(raw, where)
     n_text = raw.get("n_samples", "").strip()
     try:
         n_samples = int(n_text) if n_text else None
@@ -371,3 +397,40 @@ def _check_monotonic(points: Iterable[CalPoint], source: str) -> None:
                 f"{p.voltage_v:g} V, not {'above' if sign > 0 else 'below'} the voltage of "
                 f"the next lower torque ({p.series} series)"
             )
+
+
+def write_points_csv(
+    points: Iterable[CalPoint], path: Path | str, comment: str = "", with_reference: bool = True
+) -> None:
+    """Write points in the format ``read_points_csv`` reads (exact floats).
+
+    Without ``with_reference`` the bar, g and uncertainty columns are left out, so the
+    reader's defaults (``calibrate fit`` options) supply them.
+    """
+    points = list(points)
+    base: tuple[str, ...] = ("mass_kg", "voltage_v", "voltage_std_v", "n_samples", "series")
+    if not with_reference:
+        if any(p.mass_kg is None for p in points):
+            base = ("torque_nm", *base)
+        cols: tuple[str, ...] = base
+    else:
+        cols = ("mass_kg", "torque_nm", *base[1:], *_REFERENCE_FIELDS, "u_torque_nm")
+    lines = [f"# {line}" for line in comment.splitlines()] + [",".join(cols)]
+    for p in points:
+        row: dict[str, object] = {
+            **{k: getattr(p, k) for k in ("mass_kg", "voltage_v", "voltage_std_v", "n_samples")},
+            # A mass's torque depends on the bar: without the bar columns it is left out.
+            "torque_nm": p.torque_nm if with_reference or p.mass_kg is None else None,
+            "series": p.series,
+        }
+        if p.mass_kg is not None:
+            row.update({k: getattr(p, k) for k in _REFERENCE_FIELDS})
+        else:
+            row["u_torque_nm"] = p.u_known_torque_nm
+        lines.append(",".join(_cell(row.get(c)) for c in cols))
+    Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _cell(value: object) -> str:
+    # repr: the shortest text that reads back as the same float.
+    return "" if value is None else value if isinstance(value, str) else repr(value)

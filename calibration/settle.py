@@ -14,11 +14,20 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from calibration.points import CalPoint, PointDefaults, PointsError, Series
+from calibration.points import (
+    CalPoint,
+    PointDefaults,
+    PointsError,
+    Series,
+    float_fields,
+    parse_series,
+    read_csv_rows,
+)
 
 # Assumed defaults (the thesis states none): 1 s windows, 2 mV (about 0.05 Nm at 25 Nm/V).
 DEFAULT_WINDOW_S = 1.0
@@ -146,3 +155,44 @@ def _point(step: Step, mean: float, std: float, n: int, d: PointDefaults, where:
         n_samples=n,
         origin=where,
     )
+
+
+SAMPLE_COLUMNS = ("t_s", "voltage_v")
+MARK_COLUMNS = ("t_s", "mass_kg", "torque_nm", "series")
+
+
+def read_samples_csv(path: Path | str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Read a raw sample stream: columns ``t_s`` and ``voltage_v`` (NaN marks lost samples)."""
+    path, rows = read_csv_rows(path, SAMPLE_COLUMNS, SAMPLE_COLUMNS)
+    t = np.empty(len(rows))
+    v = np.empty(len(rows))
+    for i, (where, raw) in enumerate(rows):
+        if raw["voltage_v"].strip().lower() == "nan":
+            raw = {**raw, "voltage_v": ""}
+        values = float_fields(raw, where, skip=())
+        if "t_s" not in values:
+            raise PointsError(f"{where}, column t_s: empty")
+        t[i] = values["t_s"]
+        v[i] = values.get("voltage_v", math.nan)
+    return t, v
+
+
+def read_marks_csv(path: Path | str) -> list[Step]:
+    """Read the operator's marks: ``t_s``, ``mass_kg`` or ``torque_nm``, optional ``series``."""
+    path, rows = read_csv_rows(path, MARK_COLUMNS, ("t_s", ("mass_kg", "torque_nm")))
+    steps = []
+    for where, raw in rows:
+        values = float_fields(raw, where, skip=("series",))
+        if "t_s" not in values:
+            raise PointsError(f"{where}, column t_s: empty")
+        if ("mass_kg" in values) == ("torque_nm" in values):
+            raise PointsError(f"{where}, columns mass_kg/torque_nm: give exactly one")
+        steps.append(
+            Step(
+                t_s=values["t_s"],
+                mass_kg=values.get("mass_kg"),
+                known_torque_nm=values.get("torque_nm"),
+                series=parse_series(raw, where),
+            )
+        )
+    return steps

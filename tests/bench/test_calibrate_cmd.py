@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -131,3 +132,57 @@ def test_edited_calibration_file_exits_2(tmp_path: Path) -> None:
     res = runner.invoke(app, ["calibrate", "show", str(out)])
     assert res.exit_code == 2
     assert "does not match the content" in " ".join(res.stderr.split())
+
+
+def test_settle_then_fit(tmp_path: Path) -> None:
+    """Raw samples and marks -> points CSV -> calibration with the hidden gain and zero."""
+    from tests.calibration.test_settle import GAIN, ZERO, stream
+
+    t, v, steps = stream([0, 1, 2, 3, 4, 5, 6, 7])
+    sel = (t >= 28.0) & (t < 32.0)  # the last step never settles
+    v[sel] += 0.02 * np.sin(2 * np.pi * 2 * t[sel])
+    samples, marks, points = tmp_path / "s.csv", tmp_path / "m.csv", tmp_path / "p.csv"
+    np.savetxt(
+        samples,
+        np.column_stack([t, v]),
+        delimiter=",",
+        header="t_s,voltage_v",
+        comments="",
+        fmt="%.9g",
+    )
+    marks.write_text("t_s,mass_kg\n" + "".join(f"{s.t_s:g},{s.mass_kg:g}\n" for s in steps))
+    res = runner.invoke(
+        app,
+        [
+            "calibrate",
+            "settle",
+            str(samples),
+            str(marks),
+            "--out",
+            str(points),
+            "--window-s",
+            "0.5",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "not settled" in res.stdout
+    assert "7 points written" in " ".join(res.stderr.split())
+    fit = json.loads(
+        runner.invoke(app, ["calibrate", "fit", str(points), "--json", "--no-write"]).stdout
+    )
+    c1, u1 = fit["coefficients"][1], fit["u_coefficients"][1]
+    assert abs(c1 - GAIN) <= 2 * u1 and abs(fit["zero_v"] - ZERO) <= 2 * fit["u_zero_v"]
+    assert len(fit["points"]) == 7
+
+
+def test_settle_bad_input(tmp_path: Path) -> None:
+    samples, marks = tmp_path / "s.csv", tmp_path / "m.csv"
+    samples.write_text("t_s,voltage_v\n0,2.0\n0.001,x\n")
+    marks.write_text("t_s,mass_kg\n0,0\n")
+    res = runner.invoke(app, ["calibrate", "settle", str(samples), str(marks)])
+    assert res.exit_code == 2 and "row 3, column voltage_v: 'x' is not a number" in res.stderr
+    samples.write_text("t_s,voltage_v\n0,2.0\n0.001,2.0\n")
+    out = tmp_path / "p.csv"
+    res = runner.invoke(app, ["calibrate", "settle", str(samples), str(marks), "--out", str(out)])
+    assert res.exit_code == 2 and "no step settled" in " ".join(res.stderr.split())
+    assert not out.exists()

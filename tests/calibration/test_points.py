@@ -15,6 +15,7 @@ from calibration import (
     fit_points,
     read_points_csv,
 )
+from calibration.points import write_points_csv
 
 GOOD = "mass_kg,voltage_v\n0,2.0\n1,2.3\n2,2.6\n3,2.9\n"
 
@@ -147,3 +148,18 @@ def test_point_dict_round_trip() -> None:
     assert CalPoint.from_dict(p.to_dict()) == p
     with pytest.raises(PointsError, match="unknown point fields"):
         CalPoint.from_dict({**p.to_dict(), "colour": 1})
+
+
+def test_points_csv_round_trip(tmp_path: Path) -> None:
+    pts = [
+        *read_points_csv(example_points_path(), PointDefaults(u_mass_kg=0.001)),
+        CalPoint(voltage_v=4.0, known_torque_nm=50.0, u_known_torque_nm=0.1, series="unloading"),
+    ]
+    path = tmp_path / "out.csv"
+    write_points_csv(pts, path, comment="two\nlines")
+    assert path.read_text().startswith("# two\n# lines\n")
+    assert [p.to_dict() for p in read_points_csv(path)] == [p.to_dict() for p in pts]
+    # Without the reference columns the reader's defaults supply the bar.
+    write_points_csv(pts, path, with_reference=False)
+    back = read_points_csv(path, PointDefaults(bar_length_m=1.0))
+    assert back[1].torque_nm == pytest.approx(9.8) and back[-1].torque_nm == 50.0

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from calibration import PointsError, Step, fit_points, settle_points
+from calibration.settle import read_marks_csv, read_samples_csv
 
 RATE_HZ = 1000.0
 GAIN, ZERO = 25.2, 2.005  # the hidden sensor
@@ -98,3 +100,22 @@ def test_a_step_with_a_bad_mass_is_rejected_not_raised() -> None:
     res = settle_points(t, v, [Step(0.0, 0.0), Step(4.0, -1.0)], window_s=0.5)
     assert len(res.points) == 1
     assert "negative" in res.rejected[0].reason
+
+
+def test_samples_and_marks_files(tmp_path: Path) -> None:
+    s, m = tmp_path / "s.csv", tmp_path / "m.csv"
+    s.write_text("# stream\nt_s,voltage_v\n0,2.0\n0.001,nan\n0.002,2.1\n")
+    t, v = read_samples_csv(s)
+    assert t.tolist() == [0.0, 0.001, 0.002] and np.isnan(v[1])
+    m.write_text("t_s,mass_kg,torque_nm,series\n0,0,,\n1,,10,unloading\n")
+    steps = read_marks_csv(m)
+    assert steps == [Step(0.0, 0.0), Step(1.0, None, 10.0, "unloading")]
+    for text, message in (
+        ("t_s,mass_kg,torque_nm\n0,1,2\n", "give exactly one"),
+        ("t_s,mass_kg\n,1\n", "column t_s: empty"),
+        ("t_s,mass_kg,series\n0,1,up\n", "column series"),
+        ("t_s\n0\n", "need a mass_kg or torque_nm column"),
+    ):
+        m.write_text(text)
+        with pytest.raises(PointsError, match=message):
+            read_marks_csv(m)
