@@ -278,6 +278,8 @@ from bench import recording_cmd  # noqa: E402
 recording_cmd.register(app)
 from bench import calibrate_cmd  # noqa: E402, I001
 calibrate_cmd.register(app)
+from bench import rig_cmd  # noqa: E402, I001
+rig_cmd.register(app)
 
 if __name__ == "__main__":  # pragma: no cover
     app()

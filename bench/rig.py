@@ -1,0 +1,448 @@
+"""Rig composition: a rig file (TOML) -> the four devices, the clock and what backs them.
+
+Each device names its backend, from one registry (``BACKENDS``): ``sim`` (simulated
+devices on the shared Plant), ``emulated`` (the real drivers over a pseudo-terminal to
+the I/O-unit emulator on the same Plant) or ``hardware`` (real ports). Errors name the
+file and the key. See docs/rig-files.md.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from bench.clock import Clock, VirtualClock, WallClock
+from calibration.transfer import Calibration, LinearCalibration
+from drivers.base import Encoder, MotorSpeedController, PneumaticValve, TorqueSensor
+from drivers.iounit.unit import (
+    AnalogMotorController,
+    IoEncoder,
+    IoTorqueSensor,
+    IoUnit,
+    IoValve,
+)
+from sim.devices import (
+    MAX_SPEED_RPM,
+    TELEMETRY_NOISE_V,
+    VALVE_DELAY_S,
+    VALVE_RISE_S,
+    SimEncoder,
+    SimHardware,
+    SimMotorSpeedController,
+    SimPneumaticValve,
+    SimTorqueSensor,
+)
+from sim.emulators.iounit import IoUnitEmulator
+from sim.params import load_params
+from sim.simulate import Plant
+
+SHIPPED = ("sim", "emulated")
+BackendName = Literal["sim", "emulated", "hardware"]
+
+
+class RigFileError(ValueError):
+    """A rig file that cannot be used; the message names the file and the key."""
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RigSection(_M):
+    name: str = "rig"
+    tick_s: Annotated[float, Field(gt=0, le=0.1)] = 1e-3
+    seed: int = 0
+    pace: bool = False  # virtual clock held to real time (reports deadline misses)
+
+
+class PlantSection(_M):
+    topology: Literal["vehicle", "rig"] = "vehicle"
+    synchronizer: Literal["bilateral", "unilateral"] = "bilateral"
+    params: str | None = None  # parameter file, relative to the rig file
+    gear: Annotated[int, Field(ge=1, le=3)] = 1
+    motor_rpm: Annotated[float, Field(ge=-MAX_SPEED_RPM, le=MAX_SPEED_RPM)] = 1500.0
+
+
+class CalibrationSection(_M):
+    gain_nm_per_v: float = 25.2
+    zero_v: float = 2.005
+    range_v: tuple[float, float] = (0.0, 10.0)
+
+
+class IoUnitSection(_M):
+    port: str | None = None  # required when a device is on hardware
+    baudrate: Annotated[int, Field(gt=0)] = 2_000_000
+    timeout_s: Annotated[float, Field(gt=0, le=10)] = 0.25
+    watchdog_s: Annotated[float, Field(gt=0, le=60)] = 0.25
+
+
+class MotorSection(_M):
+    backend: BackendName
+    transport: Literal["canopen", "analog"] = "analog"
+    ramp_rpm_per_s: Annotated[float, Field(gt=0)] = 2000.0
+    max_speed_rpm: Annotated[float, Field(gt=0, le=9375)] = (
+        MAX_SPEED_RPM  # encoder electrical limit
+    )
+    rpm_per_v: Annotated[float, Field(gt=0)] = 1000.0
+    nm_per_v: Annotated[float, Field(gt=0)] = 10.0
+    node_id: Annotated[int, Field(ge=1, le=127)] = 1
+    can_interface: str = "socketcan"
+    can_channel: str | None = None
+    bitrate: Literal[10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000] = (
+        500_000
+    )
+
+
+class ValveSection(_M):
+    backend: BackendName
+    delay_s: Annotated[float, Field(ge=0, le=1)] = VALVE_DELAY_S
+    rise_s: Annotated[float, Field(gt=0, le=1)] = VALVE_RISE_S
+
+
+class EncoderSection(_M):
+    backend: BackendName
+    channel: Annotated[int, Field(ge=0, le=7)] = 0
+    speed_window_s: Annotated[float, Field(gt=0, le=1)] = 0.01
+
+
+class TorqueSection(_M):
+    backend: BackendName
+    channel: Annotated[int, Field(ge=0, le=7)] = 0
+    sample_rate_hz: Annotated[float, Field(gt=0, le=100_000)] = 10_000.0
+    noise_v: Annotated[float, Field(ge=0, le=1)] = TELEMETRY_NOISE_V
+    stale_after_s: Annotated[float, Field(gt=0, le=10)] = 0.01
+
+
+class RigConfig(_M):
+    rig: RigSection = RigSection()
+    plant: PlantSection = PlantSection()
+    calibration: CalibrationSection = CalibrationSection()
+    io_unit: IoUnitSection = IoUnitSection()
+    motor: MotorSection
+    valve: ValveSection
+    encoder: EncoderSection
+    torque_sensor: TorqueSection
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RigConfig:
+        kinds = {self.motor.backend, self.valve.backend, self.encoder.backend}
+        kinds.add(self.torque_sensor.backend)
+        if "hardware" in kinds and kinds != {"hardware"}:
+            raise ValueError(
+                "backend: 'hardware' cannot be mixed with 'sim'/'emulated' (one clock, one "
+                "physical world)"
+            )
+        io_hw = [
+            d
+            for d in ("valve", "encoder", "torque_sensor")
+            if getattr(self, d).backend == "hardware"
+        ]
+        if self.motor.backend == "hardware" and self.motor.transport == "analog":
+            io_hw.append("motor")
+        if io_hw and not self.io_unit.port:
+            raise ValueError(f"io_unit.port: required by the hardware {', '.join(io_hw)}")
+        if self.motor.transport == "canopen":
+            if self.motor.backend == "hardware" and not self.motor.can_channel:
+                raise ValueError("motor.can_channel: required by the hardware canopen motor")
+            if self.motor.backend != "sim":
+                raise ValueError(
+                    "motor.transport: 'canopen' is not in this build yet (issue 4 remainder); "
+                    "use 'analog'"
+                )
+        return self
+
+
+@dataclass
+class Rig:
+    """The composed rig: four devices, the clock, and whatever backs them (to close)."""
+
+    name: str
+    source: str
+    config: RigConfig
+    clock: Clock
+    motor: MotorSpeedController
+    valve: PneumaticValve
+    encoder: Encoder
+    torque_sensor: TorqueSensor
+    backends: dict[str, str]
+    hardware: SimHardware | None = None
+    io_unit: IoUnit | None = None
+    _closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def service(self) -> None:
+        """Keep the links alive (I/O-unit heartbeat and input); call once per tick."""
+        if self.io_unit is not None:
+            self.io_unit.service()
+
+    def close(self) -> None:
+        """Close drivers, emulators and ports, last opened first."""
+        while self._closers:
+            fn = self._closers.pop()
+            try:
+                fn()
+            except Exception:  # closing the rest matters more
+                pass
+
+    def __enter__(self) -> Rig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --- the registry ----------------------------------------------------------------------
+
+
+@dataclass
+class _Ctx:
+    cfg: RigConfig
+    base: Path
+    closers: list[Callable[[], None]]
+    hw: SimHardware | None = None
+    cal: Calibration | None = None
+    sim_dev: dict[str, Any] = field(default_factory=dict)
+    emulator: IoUnitEmulator | None = None
+    unit: IoUnit | None = None
+    now_ns: Callable[[], int] | None = None
+
+
+class Backend:
+    """Makes each device for one backend name."""
+
+    def motor(self, ctx: _Ctx) -> MotorSpeedController:
+        raise NotImplementedError
+
+    def valve(self, ctx: _Ctx) -> PneumaticValve:
+        raise NotImplementedError
+
+    def encoder(self, ctx: _Ctx) -> Encoder:
+        raise NotImplementedError
+
+    def torque_sensor(self, ctx: _Ctx) -> TorqueSensor:
+        raise NotImplementedError
+
+
+def _sim_devices(ctx: _Ctx) -> dict[str, Any]:
+    """The simulated devices on the Plant (made once; the emulators sit in front of them)."""
+    if not ctx.sim_dev:
+        hw, cfg = ctx.hw, ctx.cfg
+        assert hw is not None and ctx.cal is not None
+        ctx.sim_dev = {
+            "motor": SimMotorSpeedController(
+                hw, ramp_rpm_per_s=cfg.motor.ramp_rpm_per_s, max_speed_rpm=cfg.motor.max_speed_rpm
+            ),
+            "valve": SimPneumaticValve(hw, delay_s=cfg.valve.delay_s, rise_s=cfg.valve.rise_s),
+            "encoder": SimEncoder(hw, speed_window_s=cfg.encoder.speed_window_s),
+            "torque_sensor": SimTorqueSensor(
+                hw,
+                ctx.cal,
+                sample_rate_hz=cfg.torque_sensor.sample_rate_hz,
+                noise_v=cfg.torque_sensor.noise_v,
+                stale_after_s=cfg.torque_sensor.stale_after_s,
+            ),
+        }
+    return ctx.sim_dev
+
+
+class SimBackend(Backend):
+    def motor(self, ctx: _Ctx) -> MotorSpeedController:
+        return _sim_devices(ctx)["motor"]
+
+    def valve(self, ctx: _Ctx) -> PneumaticValve:
+        return _sim_devices(ctx)["valve"]
+
+    def encoder(self, ctx: _Ctx) -> Encoder:
+        return _sim_devices(ctx)["encoder"]
+
+    def torque_sensor(self, ctx: _Ctx) -> TorqueSensor:
+        return _sim_devices(ctx)["torque_sensor"]
+
+
+class _IoBackend(Backend):
+    def _unit(self, ctx: _Ctx) -> IoUnit:
+        raise NotImplementedError
+
+    def motor(self, ctx: _Ctx) -> MotorSpeedController:
+        m = ctx.cfg.motor
+        return AnalogMotorController(
+            self._unit(ctx),
+            rpm_per_v=m.rpm_per_v,
+            nm_per_v=m.nm_per_v,
+            max_speed_rpm=m.max_speed_rpm,
+            max_torque_nm=ctx.hw.plant.params.control.torque_limit_nm if ctx.hw else 100.0,
+        )
+
+    def valve(self, ctx: _Ctx) -> PneumaticValve:
+        return IoValve(self._unit(ctx))
+
+    def encoder(self, ctx: _Ctx) -> Encoder:
+        e = ctx.cfg.encoder
+        assert ctx.now_ns is not None
+        return IoEncoder(
+            self._unit(ctx), ctx.now_ns, channel=e.channel, speed_window_s=e.speed_window_s
+        )
+
+    def torque_sensor(self, ctx: _Ctx) -> TorqueSensor:
+        t = ctx.cfg.torque_sensor
+        assert ctx.now_ns is not None and ctx.cal is not None
+        return IoTorqueSensor(
+            self._unit(ctx),
+            ctx.cal,
+            ctx.now_ns,
+            channel=t.channel,
+            sample_rate_hz=t.sample_rate_hz,
+            stale_after_s=t.stale_after_s,
+        )
+
+    def _open(self, ctx: _Ctx, port: str) -> IoUnit:
+        io = ctx.cfg.io_unit
+        assert ctx.now_ns is not None
+        unit = IoUnit(
+            port, ctx.now_ns, baudrate=io.baudrate, timeout_s=io.timeout_s, watchdog_s=io.watchdog_s
+        )
+        ctx.closers.append(unit.close)
+        unit.connect()
+        return unit
+
+
+class EmulatedBackend(_IoBackend):
+    def _unit(self, ctx: _Ctx) -> IoUnit:
+        if ctx.unit is None:
+            dev = _sim_devices(ctx)
+            assert ctx.hw is not None
+            m = ctx.cfg.motor
+            ctx.emulator = IoUnitEmulator(
+                ctx.hw,
+                torque=dev["torque_sensor"],
+                encoder=dev["encoder"],
+                valve=dev["valve"],
+                motor=dev["motor"] if m.backend == "emulated" else None,
+                rpm_per_v=m.rpm_per_v,
+                nm_per_v=m.nm_per_v,
+            )
+            ctx.closers.append(ctx.emulator.close)
+            ctx.unit = self._open(ctx, ctx.emulator.port)
+        return ctx.unit
+
+
+class HardwareBackend(_IoBackend):
+    def _unit(self, ctx: _Ctx) -> IoUnit:
+        if ctx.unit is None:
+            assert ctx.cfg.io_unit.port is not None
+            ctx.unit = self._open(ctx, ctx.cfg.io_unit.port)
+        return ctx.unit
+
+
+BACKENDS: dict[str, Backend] = {
+    "sim": SimBackend(),
+    "emulated": EmulatedBackend(),
+    "hardware": HardwareBackend(),
+}
+
+
+# --- loading ---------------------------------------------------------------------------
+
+
+def resolve(rig: str | Path) -> tuple[str, str]:
+    """(text, source name) of a rig file path or a shipped rig name."""
+    if isinstance(rig, str) and rig in SHIPPED:
+        ref = resources.files("bench.rigs").joinpath(f"{rig}.toml")
+        return ref.read_text(encoding="utf-8"), f"<shipped rig {rig}>"
+    p = Path(rig)
+    try:
+        return p.read_text(encoding="utf-8"), str(p)
+    except OSError as e:
+        raise RigFileError(
+            f"{p}: cannot read the rig file ({e.strerror}); shipped rigs: {', '.join(SHIPPED)}"
+        ) from e
+
+
+def parse(text: str, source: str) -> RigConfig:
+    """Validate a rig file's text; RigFileError names the source and the key."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise RigFileError(f"{source}: not valid TOML: {e}") from e
+    try:
+        return RigConfig.model_validate(data)
+    except ValidationError as e:
+        lines = []
+        for err in e.errors():
+            key = ".".join(str(x) for x in err["loc"]) or "(top level)"
+            msg = err["msg"].removeprefix("Value error, ")
+            lines.append(f"{source}: {key}: {msg}" if err["loc"] else f"{source}: {msg}")
+        raise RigFileError("\n".join(lines)) from None
+
+
+def load(rig: str | Path) -> Rig:
+    """Read, validate and compose a rig (file path or shipped name)."""
+    text, source = resolve(rig)
+    cfg = parse(text, source)
+    base = Path(source).parent if not source.startswith("<") else Path.cwd()
+    return build(cfg, source, base)
+
+
+def build(cfg: RigConfig, source: str = "<config>", base: Path | None = None) -> Rig:
+    """Compose the devices a validated config names."""
+    closers: list[Callable[[], None]] = []
+    ctx = _Ctx(cfg, base or Path.cwd(), closers)
+    c = cfg.calibration
+    try:
+        ctx.cal = LinearCalibration(c.gain_nm_per_v, c.zero_v, c.range_v)
+    except ValueError as e:
+        raise RigFileError(f"{source}: calibration: {e}") from e
+    hw_only = cfg.motor.backend == "hardware"
+    clock: Clock
+    if hw_only:
+        wall = WallClock(cfg.rig.tick_s)
+        clock, ctx.now_ns = wall, wall.now_ns
+    else:
+        ctx.hw = _make_hardware(cfg, source, ctx.base)
+        clock, ctx.now_ns = VirtualClock(ctx.hw, pace=cfg.rig.pace), ctx.hw.now_ns
+    devices: dict[str, Any] = {}
+    try:
+        for dev in ("motor", "valve", "encoder", "torque_sensor"):
+            backend = BACKENDS[getattr(cfg, dev).backend]
+            devices[dev] = getattr(backend, dev)(ctx)
+    except BaseException:
+        for fn in reversed(closers):
+            fn()
+        raise
+    for d in devices.values():
+        closers.append(d.close)
+    return Rig(
+        name=cfg.rig.name,
+        source=source,
+        config=cfg,
+        clock=clock,
+        backends={d: getattr(cfg, d).backend for d in devices},
+        hardware=ctx.hw,
+        io_unit=ctx.unit,
+        _closers=closers,
+        **devices,
+    )
+
+
+def _make_hardware(cfg: RigConfig, source: str, base: Path) -> SimHardware:
+    pl = cfg.plant
+    params = None
+    if pl.params is not None:
+        path = (base / pl.params).resolve()
+        try:
+            params = load_params(path)
+        except Exception as e:
+            raise RigFileError(f"{source}: plant.params: {e}") from e
+    try:
+        plant = Plant(
+            params, gear=pl.gear, motor_rpm=pl.motor_rpm, topology=pl.topology,
+            synchronizer=pl.synchronizer,
+        )  # fmt: skip
+    except ValueError as e:
+        raise RigFileError(f"{source}: plant: {e}") from e
+    return SimHardware(plant, tick_s=cfg.rig.tick_s, seed=cfg.rig.seed)

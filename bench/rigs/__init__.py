@@ -1,0 +1,1 @@
+"""Rig files shipped with the package (``sim``, ``emulated``)."""
