@@ -121,6 +121,8 @@ def fit_cmd(
     target = None if no_write else (out or Path(f"{src.stem}.cal.json"))
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
+    if target is not None and target.suffix.lower() != ".json":
+        _fail(f"--out {target}: calibration files are JSON; the extension must be .json")
     for opt, path in (("--out", target), ("--plot", plot)):
         if path is not None and not path.resolve().parent.is_dir():
             _fail(f"{opt} {path}: the folder {path.resolve().parent} does not exist")

@@ -110,6 +110,7 @@ def test_bad_points_exit_2_and_write_nothing(tmp_path: Path, csv: str, message: 
         (["calibrate", "fit", "x.csv", "--example"], "give a points CSV or --example"),
         (["calibrate", "fit", "missing.csv"], "cannot read"),
         (["calibrate", "fit", "--example", "--plot", "a.pdf"], "must be .png"),
+        (["calibrate", "fit", "--example", "--out", "c.toml"], "the extension must be .json"),
         (["calibrate", "fit", "--example", "--out", "/no/such/dir/c.json"], "does not exist"),
         (["calibrate", "fit", "--example", "--date", "yesterday"], "not an ISO 8601 date"),
         (["calibrate", "show", "missing.json"], "cannot read"),
