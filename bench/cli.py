@@ -32,6 +32,27 @@ class Profile(StrEnum):
     bump = "bump"
 
 
+class Variant(StrEnum):
+    """Synchronizer variant."""
+
+    bilateral = "bilateral"
+    unilateral = "unilateral"
+
+
+class Topology(StrEnum):
+    """Plant topology."""
+
+    vehicle = "vehicle"
+    rig = "rig"
+
+
+class Direction(StrEnum):
+    """Which side is faster when the rig fires the valve."""
+
+    sleeve_faster = "sleeve-faster"
+    sleeve_slower = "sleeve-slower"
+
+
 @app.callback()
 def main() -> None:
     """Run bench sequences, calibrate the torque sensor, record, replay, compare, simulate."""
@@ -45,9 +66,33 @@ def _fail(msg: str) -> None:
 @app.command("simulate")
 def simulate_cmd(
     from_gear: Annotated[
-        int, typer.Option("--from-gear", help="Gear engaged at the start (1-3).")
-    ] = 1,
-    to_gear: Annotated[int, typer.Option("--to-gear", help="Target gear (1-3).")] = 2,
+        int | None,
+        typer.Option("--from-gear", help="Gear engaged at the start (1-3) [default: 1]."),
+    ] = None,
+    to_gear: Annotated[
+        int | None, typer.Option("--to-gear", help="Target gear (1-3) [default: 2].")
+    ] = None,
+    synchronizer: Annotated[
+        Variant,
+        typer.Option(
+            "--synchronizer",
+            help="bilateral (ch. 8-9, engages either way) or unilateral (ch. 3-4, needs the "
+            "sleeve faster than the dog gear).",
+        ),
+    ] = Variant.bilateral,
+    topology: Annotated[
+        Topology,
+        typer.Option(
+            "--topology",
+            help="vehicle (ch. 4 powertrain, shift control of ch. 5/9.4) or rig (ch. 7.2 test "
+            "bench: one engagement, the motor under its speed controller, the torque-sensor "
+            "shaft's torque reported).",
+        ),
+    ] = Topology.vehicle,
+    direction: Annotated[
+        Direction,
+        typer.Option("--direction", help="Rig only: which side is faster when the valve fires."),
+    ] = Direction.sleeve_faster,
     path: Annotated[
         str | None,
         typer.Option(
@@ -57,25 +102,33 @@ def simulate_cmd(
         ),
     ] = None,
     motor_rpm: Annotated[
-        float, typer.Option("--motor-rpm", help="Motor speed at the start of the shift (rpm).")
-    ] = 1800.0,
+        float | None,
+        typer.Option(
+            "--motor-rpm",
+            help="Motor speed at the start (rpm) [default: 1800; rig: 500, as in Fig. 7.11].",
+        ),
+    ] = None,
     dspeed_rpm: Annotated[
         float | None,
         typer.Option(
             "--dspeed-rpm",
-            help="Speed-difference threshold that starts phase IV (rpm) [default: 10].",
+            help="Vehicle: speed-difference threshold that starts phase IV (rpm) [default: "
+            "10]. Rig: the speed difference set before the valve fires.",
         ),
     ] = None,
     spring: Annotated[
         float | None,
         typer.Option(
             "--spring-nm-per-rad",
-            help="Torque-spring stiffness k_rg of every gear (Nm/rad) [default: 2500, Table 9.4].",
+            help="Torque-spring stiffness k_rg of every gear (Nm/rad) [default: bilateral "
+            "2500 (Table 9.4); unilateral 10000/4000/2500 (Table 6.1); rig 1000].",
         ),
     ] = None,
     chamfer_deg: Annotated[
         float | None,
-        typer.Option("--chamfer-deg", help="Dog-gear chamfer angle beta (deg) [default: 60]."),
+        typer.Option(
+            "--chamfer-deg", help="Dog-gear chamfer angle beta (beta_2) (deg) [default: 60]."
+        ),
     ] = None,
     motor_inertia: Annotated[
         float | None,
@@ -116,15 +169,23 @@ def simulate_cmd(
         Path | None, typer.Option("--plot", help="Draw speeds, torques, travel, stages (PNG).")
     ] = None,
 ) -> None:
-    """Simulate one gear shift of the EV powertrain with the bilateral Harpoon shift.
+    """Simulate gear shifts of the EV powertrain, or one engagement on the test rig.
 
-    The run starts engaged in --from-gear at --motor-rpm under the demand torque, then goes
-    through the SHIFT phases I-V of thesis ch. 9.4. Metrics: max |jerk| (eq. 4.34) and
-    half-shaft torque peak at engagement (from lock-up, stage 6, over the next 0.2 s, as the
-    thesis's Tables 6.2-6.4 and Fig. 9.7 take them), engaging time (phase IV start to
-    stage 6), shifting time (phase I start to phase V end). Each phase's own peak and jerk
-    are listed too. With torque restoration on, the engagement peak is taken net of the
-    torque the restoration passes through a rigid driveline; the jerk includes the ramp's.
+    Vehicle: the run starts engaged in --from-gear at --motor-rpm under the demand torque,
+    then goes through the SHIFT phases I-V of thesis ch. 9.4. Metrics: max |jerk|
+    (eq. 4.34) and half-shaft torque peak at engagement (from lock-up, stage 6 or
+    unilateral phase 7, over the next 0.2 s, as the thesis's Tables 6.2-6.4 and Fig. 9.7
+    take them), engaging time (phase IV start to lock-up), shifting time (phase I start to
+    phase V end). Each phase's own peak and jerk are listed too. With torque restoration
+    on, the engagement peak is taken net of the torque the restoration passes through a
+    rigid driveline; the jerk includes the ramp's.
+
+    Rig (--topology rig): engaged at --motor-rpm, released, the motor set --dspeed-rpm away
+    from the output side, the valve fired. Metrics: the torque-sensor shaft's peak from
+    firing to 0.2 s after lock-up, the engaging time, and the speed difference at firing.
+
+    An engagement that fails (a unilateral sleeve slower than the dog gear, a speed
+    difference too small to open the guide ring) is reported with its reason.
     """
     if out is not None and out.suffix.lower() not in (".csv", ".npz"):
         _fail(f"--out {out}: the extension must be .csv or .npz")
@@ -136,13 +197,25 @@ def simulate_cmd(
             _fail(f"{opt} {target}: the folder {target.resolve().parent} does not exist")
     try:
         params = load_params(params_file)
-        params = _apply_options(
-            params, dspeed_rpm, spring, chamfer_deg, motor_inertia, demand_torque, torque_phase
-        )
-        gears = _parse_path(path) if path is not None else (from_gear, to_gear)
+        params = _apply_options(params, dspeed_rpm, motor_inertia, demand_torque, torque_phase)
+        rig = topology is Topology.rig
+        if rig and (path is not None or from_gear is not None or to_gear is not None):
+            raise ParameterError(
+                "--path/--from-gear/--to-gear: the rig has one gear; leave them out"
+            )
+        params = _apply_variant_options(params, synchronizer, topology, spring, chamfer_deg)
+        if rig:
+            gears: tuple[int, ...] = (1,)
+        elif path is not None:
+            gears = _parse_path(path)
+        else:
+            gears = (from_gear or 1, to_gear or 2)
         scenario = Scenario(
             gears=gears,
-            motor_rpm=motor_rpm,
+            motor_rpm=motor_rpm if motor_rpm is not None else (500.0 if rig else 1800.0),
+            topology=topology.value,
+            synchronizer=synchronizer.value,
+            direction=direction.value,
             profile=profile.value,
             restore=not no_restore,
             params=params,
@@ -165,7 +238,13 @@ def simulate_cmd(
         if plot is not None:
             from bench.plots import plot_result
 
-            title = " -> ".join(str(g) for g in scenario.gears) + f" at {motor_rpm:g} rpm"
+            title = (
+                f"rig, {scenario.synchronizer}, {scenario.motor_rpm:g} rpm, "
+                f"{scenario.params.control.dspeed_rpm:g} rpm {scenario.direction}"
+                if rig
+                else " -> ".join(str(g) for g in scenario.gears)
+                + f" at {scenario.motor_rpm:g} rpm, {scenario.synchronizer}"
+            )
             plot_result(result, plot, title=title)
             console.print(f"plot written to {plot}")
     except OSError as exc:
@@ -182,26 +261,40 @@ def _parse_path(text: str) -> tuple[int, ...]:
 def _apply_options(
     params: Params,
     dspeed_rpm: float | None,
-    spring: float | None,
-    chamfer_deg: float | None,
     motor_inertia: float | None,
     demand_torque: float | None,
     torque_phase: float | None,
 ) -> Params:
-    over: dict[str, dict[str, Any]] = {"control": {}, "synchronizer": {}, "powertrain": {}}
+    over: dict[str, dict[str, Any]] = {"control": {}, "powertrain": {}}
     if dspeed_rpm is not None:
         over["control"]["dspeed_rpm"] = dspeed_rpm
     if demand_torque is not None:
         over["control"]["demand_torque_nm"] = demand_torque
     if torque_phase is not None:
         over["control"]["torque_phase_s"] = torque_phase
-    if spring is not None:
-        over["synchronizer"]["k_rg"] = [spring] * 3
-    if chamfer_deg is not None:
-        over["synchronizer"]["dog_chamfer_deg"] = chamfer_deg
     if motor_inertia is not None:
         over["powertrain"]["j_m"] = motor_inertia
     return override(params, {k: v for k, v in over.items() if v}, "command-line option")
+
+
+def _apply_variant_options(
+    params: Params,
+    variant: Variant,
+    topology: Topology,
+    spring: float | None,
+    chamfer_deg: float | None,
+) -> Params:
+    """Put --spring-nm-per-rad and --chamfer-deg where the chosen variant reads them."""
+    over: dict[str, dict[str, Any]] = {}
+    section = variant.value if variant is Variant.unilateral else "synchronizer"
+    if spring is not None:
+        if topology is Topology.rig:
+            over["rig"] = {"k_rg": spring}
+        else:
+            over[section] = {"k_rg": [spring] * 3}
+    if chamfer_deg is not None:
+        over.setdefault(section, {})["dog_chamfer_deg"] = chamfer_deg
+    return override(params, over, "command-line option") if over else params
 
 
 def _run_with_progress(scenario: Scenario, quiet: bool) -> Result:
@@ -235,15 +328,26 @@ def _fmt(v: float | None, unit: str, scale: float = 1.0, digits: int = 2) -> str
 def _print_summary(result: Result) -> None:
     out = Console()
     for s in result.shifts:
-        table = Table(title=f"shift {s.from_gear} -> {s.to_gear}")
+        rig = s.torque_channel == "t_sensor"
+        title = "rig engagement" if rig else f"shift {s.from_gear} -> {s.to_gear}"
+        table = Table(title=title)
         table.add_column("metric")
         table.add_column("value", justify="right")
-        table.add_row("engaged", "yes" if s.engaged else "[red]no[/]")
-        table.add_row("max |jerk| at engagement", _fmt(s.max_jerk_mps3, "m/s3"))
-        table.add_row("half-shaft torque peak at engagement", _fmt(s.torque_peak_nm, "Nm"))
-        table.add_row("engaging time", _fmt(s.engaging_time_s, "ms", 1e3, 1))
-        table.add_row("shifting time", _fmt(s.shift_time_s, "s", 1.0, 3))
+        table.add_row("engaged", "yes" if s.engaged else f"[red]no[/]: {s.failure}")
+        table.add_row("speed difference sleeve - dog gear", _fmt(s.dspeed_rpm, "rpm", 1.0, 1))
+        if rig:
+            table.add_row("torque-sensor peak", _fmt(s.torque_peak_nm, "Nm"))
+            table.add_row(
+                "engaging time (valve fired to lock-up)", _fmt(s.engaging_time_s, "ms", 1e3, 1)
+            )
+        else:
+            table.add_row("max |jerk| at engagement", _fmt(s.max_jerk_mps3, "m/s3"))
+            table.add_row("half-shaft torque peak at engagement", _fmt(s.torque_peak_nm, "Nm"))
+            table.add_row("engaging time", _fmt(s.engaging_time_s, "ms", 1e3, 1))
+            table.add_row("shifting time", _fmt(s.shift_time_s, "s", 1.0, 3))
         out.print(table)
+        if not s.phases:
+            continue
         phases = Table(title="SHIFT phases")
         for col in ("phase", "duration", "torque peak", "max |jerk|"):
             phases.add_column(col, justify="right")
@@ -273,13 +377,10 @@ def save_channels(result: Result, path: Path) -> None:
 # Sub-commands live in modules of their own; each adds itself to the app with
 # register(app). They are imported here, at the end, so they can use helpers from this
 # module (one line per module, e.g. `from bench import rig_cmd` then `rig_cmd.register(app)`).
-from bench import recording_cmd  # noqa: E402
+from bench import calibrate_cmd, recording_cmd, rig_cmd  # noqa: E402
 
-recording_cmd.register(app)
-from bench import calibrate_cmd  # noqa: E402, I001
-calibrate_cmd.register(app)
-from bench import rig_cmd  # noqa: E402, I001
-rig_cmd.register(app)
+for _sub in (calibrate_cmd, recording_cmd, rig_cmd):
+    _sub.register(app)
 
 if __name__ == "__main__":  # pragma: no cover
     app()

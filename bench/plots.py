@@ -28,9 +28,13 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
         gridspec_kw={"height_ratios": [3, 2, 3, 3, 2]},
     )
     ax = list(panels)
+    rig = "t_sensor" in c  # the rig topology: one gear, a torque sensor, a brake
+    gears = (1,) if rig else (1, 2, 3)
     ax[0].plot(t, c["w_motor"] * RPM, label="motor", lw=1.0)
     ax[0].plot(t, c["w_sleeve"] * RPM, label="sleeve / output shaft", lw=1.5)
-    for g in (1, 2, 3):
+    if rig:
+        ax[0].plot(t, c["w_brake"] * RPM, label="brake shaft (encoder)", lw=0.8)
+    for g in gears:
         ax[0].plot(t, c[f"w_dog{g}"] * RPM, label=f"dog gear {g}", lw=0.8)
         ax[0].plot(t, c[f"w_ring{g}"] * RPM, lw=0.4, ls=":", label=f"guide ring {g}")
     ax[0].set_ylabel("speed (rpm)")
@@ -56,22 +60,28 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
     ax[1].set_ylabel("speed difference (rpm)")
     ax[1].legend(fontsize=8)
     ax = [ax[0], *ax[2:]]
-    ax[1].plot(t, c["t_halfshaft"], label="half shaft")
-    ax[1].plot(t, c["t_outshaft"], label="output shaft", lw=0.8)
+    if rig:
+        ax[1].plot(t, c["t_sensor"], label="torque-sensor shaft (what the rig measures)")
+    else:
+        ax[1].plot(t, c["t_halfshaft"], label="half shaft")
+        ax[1].plot(t, c["t_outshaft"], label="output shaft", lw=0.8)
     ax[1].plot(t, c["t_motor"], label="motor")
     ax[1].set_ylabel("torque (Nm)")
     ax[1].legend(fontsize=8)
     ax[2].plot(t, c["x_sleeve"] * 1e3)
     ax[2].set_ylabel("sleeve travel (mm)")
-    ax2 = ax[2].twinx()
-    ax2.plot(t, c["jerk"], color="tab:red", lw=0.6)
-    ax2.set_ylabel("jerk (m/s3)", color="tab:red")
+    if not rig:  # no vehicle on the rig, so no jerk
+        ax2 = ax[2].twinx()
+        ax2.plot(t, c["jerk"], color="tab:red", lw=0.6)
+        ax2.set_ylabel("jerk (m/s3)", color="tab:red")
+    unilateral = any(e.kind == "stage" and e.value == "7" for e in result.events)
     ax[3].step(
         t,
         c["stage"] + 0.25 * (c["substate"] - 2) * (c["substate"] > 0),
-        label="stage (a/b/c offset)",
+        label="engaging phase 1-7 (ch. 4.3)" if unilateral else "stage (a/b/c offset)",
     )
-    ax[3].step(t, c["phase"], label="SHIFT phase")
+    if not rig:
+        ax[3].step(t, c["phase"], label="SHIFT phase")
     ax[3].set_ylabel("stage / phase")
     ax[3].set_xlabel("time (s)")
     ax[3].legend(fontsize=8)

@@ -9,6 +9,9 @@
    discrete logic (shift control, axial mode) runs between solver segments of one 20 us
    step, as in the kernel, so both integrate the same hybrid model.
 3. The first simulate() call in a fresh process with the numba cache warm.
+4. The unilateral variant (1->2 upshift) and the rig topology (one unilateral engagement
+   done the bench's way, stepped through the Plant in 1 ms ticks), in ms per simulated
+   second and as a ratio to the bilateral vehicle upshift of 1.
 
 The last line printed is one JSON object with the figures.
 """
@@ -121,7 +124,7 @@ def _kernel_alone(scenario, reps: int) -> tuple[float, float]:  # type: ignore[n
 
 def main() -> None:
     quick = "--quick" in sys.argv
-    from sim import Scenario, simulate  # noqa: F401  (used by eval below)
+    from sim import Scenario, simulate
 
     scenario = eval(SCENARIO)
     simulate(scenario)  # warm-up: compile or load the cache
@@ -146,6 +149,37 @@ def main() -> None:
         f"as an array (they alias the state): {1e3 * array_s / sim_s:.2f}; "
         f"ratio {array_s / tuple_s:.2f}"
     )
+
+    variants = {}
+    for name, sc in (
+        (
+            "unilateral_vehicle",
+            Scenario(gears=(1, 2), motor_rpm=1800.0, tail_s=0.4, synchronizer="unilateral"),
+        ),
+        (
+            "rig_unilateral",
+            Scenario(
+                topology="rig",
+                synchronizer="unilateral",
+                motor_rpm=500.0,
+                params=scenario.params.replace(control={"dspeed_rpm": 35.0}),
+            ),
+        ),
+    ):
+        r = simulate(sc)  # warm-up
+        vt = []
+        for _ in range(10 if quick else 30):
+            t0 = time.perf_counter()
+            r = simulate(sc)
+            vt.append(time.perf_counter() - t0)
+        v_sim_s = float(r.t[-1])
+        v_ms = 1e3 * min(vt) / v_sim_s
+        variants[name] = v_ms
+        print(
+            f"{name.replace('_', ' ')}: {v_sim_s:.3f} s simulated, best {1e3 * min(vt):.2f} ms "
+            f"= {v_ms:.2f} ms per simulated s ({v_ms / ms_per_sim_s:.2f}x the bilateral upshift; "
+            f"engaged: {r.shifts[0].engaged})"
+        )
 
     first = float(_child(FIRST_CALL))
     print(f"first call in a fresh process (numba cache warm): {first:.2f} s")
@@ -174,6 +208,10 @@ def main() -> None:
                 "speedup_vs_solve_ivp": ratio,
                 "kernel_alone_tuple_ms_per_sim_s": 1e3 * tuple_s / sim_s,
                 "kernel_alone_array_ms_per_sim_s": 1e3 * array_s / sim_s,
+                "unilateral_vehicle_ms_per_sim_s": variants["unilateral_vehicle"],
+                "rig_unilateral_ms_per_sim_s": variants["rig_unilateral"],
+                "unilateral_vs_bilateral": variants["unilateral_vehicle"] / ms_per_sim_s,
+                "rig_vs_vehicle": variants["rig_unilateral"] / ms_per_sim_s,
                 "target_ms_per_sim_s": 10.0,
                 "target_speedup": 100.0,
                 "target_first_call_s": 3.0,

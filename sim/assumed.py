@@ -120,31 +120,33 @@ ASSUMED: dict[str, Assumed] = {
         "ring face (5 mm) to the dog-gear head face (10 mm); model-notes' 0.25 rad",
     ),
     "u_groove_offset_rad": Assumed(
-        0.003,
+        0.0011,
         "rad",
         "theta_3 - theta_2: ring deflection at which the prong on the ring flank reaches the "
         "dog-gear chamfer (the ring at rest covers the groove, ch. 3.2). With the chamfer "
-        "below, the prong is in the groove after ~10 mrad: then the relative kinetic energy "
-        "at 30 rpm, 1/2 (J_m + J'_gin) gamma_1^2 dw^2 = 0.87 J, opens the 1st gear with "
-        "k_rg = 10000 but not 13000 Nm/rad, the critical stiffness of ch. 6.3",
+        "below, the groove opens at 2.8 mrad: the largest deflection the 30 rpm 2->1 "
+        "engagement reaches with k_rg = 13000 Nm/rad, the critical stiffness of ch. 6.3 "
+        "(the ring deflects a few mrad only: the half shafts and tyres, in series with the "
+        "springs, take most of the relative kinetic energy)",
     ),
     "u_dog_chamfer_axial_m": Assumed(
-        0.2e-3,
+        0.05e-3,
         "m",
-        "axial depth of the dog-gear chamfer beta_2 (phase 5): 6.9 mrad at 60 deg, within "
-        "the ~10 mrad budget above (model-notes' 1.5 mm would need 52 mrad and 14 J)",
+        "axial depth of the dog-gear chamfer beta_2 (phase 5): 1.7 mrad at 60 deg, within "
+        "the 2.8 mrad above (model-notes' 1.5 mm would need 52 mrad)",
     ),
     "u_groove_clearance_rad": Assumed(
-        0.02,
+        0.0005,
         "rad",
         "theta_5 - theta_4: free angle in the dog groove between the chamfer foot and the far "
-        "flank the prong strikes in phase 6 (eq. 4.31)",
+        "flank the prong strikes in phase 6 (eq. 4.31): small, the prong meets the flank as "
+        "it enters",
     ),
     "u_precompression_rad": Assumed(
-        0.002,
+        0.001,
         "rad",
         "theta_rg0 of T_p0 = k_rg theta_rg0 (eq. 4.8): holds the ring on its stop in the dog "
-        "gear (Fig. 6.2) against the ~1 Nm the chamfer and face friction put on it: 2-20 Nm "
+        "gear (Fig. 6.2) against the ~1 Nm the chamfer and face friction put on it: 1-10 Nm "
         "for the 1000-10000 Nm/rad springs of Table 6.1",
     ),
     "u_ring_phase_rad": Assumed(
@@ -172,9 +174,7 @@ ASSUMED: dict[str, Assumed] = {
         "0.2 m steel shaft (79 GPa) is 6.2 kNm/rad",
     ),
     "rig_c_sensor": Assumed(0.5, "Nm s/rad", "structural damping of the sensor shaft"),
-    "rig_j_sensor": Assumed(
-        0.002, "kg m2", "sensor shaft far flange and the coupling hub on it"
-    ),
+    "rig_j_sensor": Assumed(0.002, "kg m2", "sensor shaft far flange and the coupling hub on it"),
     "rig_k_coupling_out": Assumed(3000.0, "Nm/rad", "flexible coupling sensor shaft -> brake"),
     "rig_c_coupling_out": Assumed(0.5, "Nm s/rad", "elastomer damping of that coupling"),
     "rig_j_brake": Assumed(

@@ -219,4 +219,3 @@ def _reciprocals(p: np.ndarray) -> None:
         p[IJ_LOCK1 + k] = 1.0 / (p[J_GIN] + (p[J_S] + p[J_R]) * p[IG1 + k] ** 2)
         p[TPRE1 + k] = p[KRG1 + k] * p[TH_RG0]
     p[ITQ1] = 1.0 / p[TQ1]
-

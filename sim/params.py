@@ -347,9 +347,10 @@ class Rig(_Validated):
 
     def brake_peak_torque_nm(self) -> float:
         """Peak of the torque-speed curve at this field current: T_rated (I_f / I_rated)^2."""
-        return self.brake_rated_torque_nm * (
-            self.brake_field_current_a / self.brake_rated_current_a
-        ) ** 2
+        return (
+            self.brake_rated_torque_nm
+            * (self.brake_field_current_a / self.brake_rated_current_a) ** 2
+        )
 
 
 @dataclass(frozen=True, slots=True)

@@ -3,7 +3,8 @@
 Engaged at a speed, released, the motor moved by the speed difference under its own
 speed controller, the valve fired, and the engagement watched until lock-up. This drives
 the same Plant (and so the same compiled kernel) the bench steps; only the sequence is
-scripted here, in ticks of one millisecond, as a bench would.
+scripted here, in ticks of a few milliseconds (event times come from the kernel's own
+step-exact events, not from the tick).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from sim.result import Event, Result, ShiftMetrics, engagement_facts, failure_re
 from sim.scenario import Scenario
 from sim.simulate import Plant, SimulationError
 
-_TICK_S = 1e-3
+_TICK_S = 5e-3
 # The sleeve is back in neutral within this after a release (it takes ~50 ms at 38 N).
 _RELEASE_TIMEOUT_S = 0.5
 # The drive has reached its new speed when within this of the command (rpm).
@@ -109,7 +110,11 @@ def simulate_rig(
     t_fire = plant.t_s
     plant.command(shift_force=1.0)
     locked = run_for(scenario.engage_timeout_s, lambda: plant._d[L.D_LOCK] > 0.0)
-    t_lock = plant.t_s if locked else float("nan")
+    t_lock = (
+        next(e.t_s for e in plant.events() if e.kind == "lock" and e.t_s >= t_fire)
+        if locked
+        else float("nan")
+    )
     if locked:
         run_for(scenario.tail_s)
     mark("end")
@@ -121,9 +126,7 @@ def simulate_rig(
     channels["w_brake"], units["w_brake"] = channels["w_hub"], "rad/s"
     events = sorted(plant.events() + steps, key=lambda e: e.t_s)
     res = Result(channels=channels, units=units, events=events)
-    res.shifts = [
-        _metrics(channels, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)
-    ]
+    res.shifts = [_metrics(channels, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)]
     return res
 
 

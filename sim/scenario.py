@@ -61,9 +61,7 @@ class Scenario:
             object.__setattr__(self, "gears", (1,) if self.topology == "rig" else (1, 2))
         if self.topology == "rig":
             if self.gears != (1,):
-                raise ParameterError(
-                    f"scenario.gears = {self.gears!r}: the rig has one gear, (1,)"
-                )
+                raise ParameterError(f"scenario.gears = {self.gears!r}: the rig has one gear, (1,)")
             for name in ("settle_s", "engage_timeout_s"):
                 if not getattr(self, name) > 0.0:
                     raise ParameterError(f"scenario.{name} = {getattr(self, name)}: must be > 0 s")

@@ -51,6 +51,11 @@ class IoUnitEmulator:
         self._rpm_per_v, self._nm_per_v = rpm_per_v, nm_per_v
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
+        # A host that stops reading must not stall the hardware's tick: the firmware drops
+        # frames it cannot send (an overrun), it never waits.
+        os.set_blocking(self._master, False)
+        self.overruns = 0
+        self._resync = False
         self.port = os.ttyname(self._slave)
         self._dec = c.Decoder()
         self._wlock = threading.Lock()
@@ -112,10 +117,19 @@ class IoUnitEmulator:
                 b = bytearray(frame)
                 b[len(b) // 2] ^= 0x55 if b[len(b) // 2] != 0x55 else 0x0F
                 frame = bytes(b)
+            if self._resync:
+                frame = b"\x00" + frame  # end the frame cut short before
             try:
-                os.write(self._master, frame)
+                n = os.write(self._master, frame)
+            except BlockingIOError:
+                n = 0
             except OSError:
-                pass  # nobody reading (the host closed): the bytes are lost, as on a cable
+                return  # nobody reading (the host closed): the bytes are lost, as on a cable
+            if n < len(frame):
+                self.overruns += 1
+                self._resync = n > 0
+            else:
+                self._resync = False
 
     def _run(self) -> None:
         while not self._stop.is_set():

@@ -106,3 +106,50 @@ def test_multi_shift_path_saves_and_plots(tmp_path: Path) -> None:
     assert png.stat().st_size > 10_000
     res = runner.invoke(app, ["simulate", "--path", "1-x"])
     assert res.exit_code == 2 and "--path" in res.output
+
+
+def test_simulate_rig_unilateral_reports_the_sensor_torque(tmp_path: Path) -> None:
+    png = tmp_path / "rig.png"
+    npz = tmp_path / "rig.npz"
+    res = runner.invoke(
+        app,
+        [
+            "simulate", "--topology", "rig", "--synchronizer", "unilateral", "--dspeed-rpm", "35",
+            "--json", "--plot", str(png), "--out", str(npz),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert data["engaged"] is True
+    assert data["torque_channel"] == "t_sensor"
+    assert data["max_jerk_mps3"] is None
+    assert 30.0 < data["dspeed_rpm"] < 40.0
+    assert png.stat().st_size > 10_000
+    with np.load(npz) as saved:
+        assert {"t_sensor", "w_brake", "x_sleeve"} <= set(saved.files)
+
+
+def test_simulate_rig_unilateral_sleeve_slower_says_why_it_failed() -> None:
+    res = runner.invoke(
+        app,
+        ["simulate", "--topology", "rig", "--synchronizer", "unilateral",
+         "--direction", "sleeve-slower"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "slower than the dog gear" in res.stdout
+
+
+def test_simulate_rig_rejects_a_gear_path() -> None:
+    res = runner.invoke(app, ["simulate", "--topology", "rig", "--path", "1-2"])
+    assert res.exit_code == 2
+    assert "one gear" in res.output
+
+
+def test_simulate_unilateral_spring_option_reaches_the_unilateral_springs() -> None:
+    args = ["simulate", "--json", "--no-restore", "--synchronizer", "unilateral",
+            "--from-gear", "2", "--to-gear", "1", "--dspeed-rpm", "30"]  # fmt: skip
+    soft = json.loads(runner.invoke(app, [*args, "--spring-nm-per-rad", "1000"]).stdout)
+    stiff = json.loads(runner.invoke(app, [*args, "--spring-nm-per-rad", "30000"]).stdout)
+    assert soft["engaged"] is True
+    assert stiff["engaged"] is False
+    assert "too small" in stiff["failure"]

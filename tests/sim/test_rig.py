@@ -1,0 +1,104 @@
+"""The rig topology of ch. 7.2: brake, couplings, spin-down, the bench's engagement."""
+
+from __future__ import annotations
+
+import math
+from itertools import pairwise
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from sim import ParameterError, Params, Plant, Scenario, simulate
+from sim import layout as L
+from sim.powertrain import brake_torque
+
+RPM = math.pi / 30.0
+
+
+def _rig_p(params: Params | None = None) -> np.ndarray:
+    return L.pack(params or Params(), "rig", "unilateral")
+
+
+def test_brake_torque_is_near_zero_at_standstill_and_rises_with_speed_and_current() -> None:
+    p = _rig_p()
+    assert abs(brake_torque(0.0, p)) < 1e-12
+    speeds = np.array([10.0, 100.0, 300.0, 600.0, 1000.0]) * RPM
+    torques = [brake_torque(w, p) for w in speeds]
+    assert all(b > a for a, b in pairwise(torques))
+    assert brake_torque(10.0 * RPM, p) < 0.02 * brake_torque(1000.0 * RPM, p)
+    hot = _rig_p(Params().replace(rig={"brake_field_current_a": 0.4}))  # twice the current
+    w = 500.0 * RPM
+    drag = p[L.BRK_C] * w
+    assert brake_torque(w, hot) - drag == pytest.approx(4.0 * (brake_torque(w, p) - drag))
+
+
+@pytest.mark.parametrize("rpm", [200.0, 500.0, 1500.0])
+def test_steady_state_sensor_torque_is_the_brake_torque(rpm: float) -> None:
+    plant = Plant(gear=1, motor_rpm=rpm, topology="rig", synchronizer="unilateral")
+    for _ in range(10):
+        out = plant.step(0.05)
+    p = _rig_p()
+    assert out.motor_rad_s == pytest.approx(rpm * RPM, rel=1e-3)
+    assert out.encoder_rad_s == pytest.approx(rpm * RPM, rel=1e-3)
+    assert out.sensor_torque_nm == pytest.approx(brake_torque(rpm * RPM, p), rel=0.01, abs=0.01)
+
+
+def test_coupling_resonance_matches_the_two_inertia_closed_form() -> None:
+    # Stiffen everything downstream of the first coupling: motor against the rest.
+    prm = Params().replace(rig={"k_sensor": 1e6, "k_coupling_out": 1e6})
+    plant = Plant(prm, gear=1, motor_rpm=300.0, topology="rig", synchronizer="unilateral")
+    p = plant._p
+    plant.command(motor_torque_nm=5.0)  # a torque step excites the coupling mode
+    rec = np.zeros((4000, L.NCH))
+    k = plant.advance(round(0.3 / p[L.DT]), rec, 0)
+    t = rec[:k, 0]
+    twist = rec[:k, 1] - rec[:k, 2]  # motor minus input-shaft speed
+    twist = twist - np.convolve(twist, np.ones(201) / 201, mode="same")  # drop the drift
+    m = (t > 0.03) & (t < 0.27)
+    s = np.signbit(twist[m])
+    crossings = t[m][1:][s[1:] != s[:-1]]
+    f_model = 0.5 * (len(crossings) - 1) / (crossings[-1] - crossings[0])
+    j_down = p[L.J_GIN] + p[L.J_S] + p[L.J_R] + p[L.J_DOUT] + p[L.J_H]
+    f_closed = math.sqrt(p[L.K1] * (1.0 / p[L.J_M] + 1.0 / j_down)) / (2.0 * math.pi)
+    assert f_model == pytest.approx(f_closed, rel=0.02)
+
+
+def test_free_spin_down_follows_the_brake_and_drag() -> None:
+    plant = Plant(gear=1, motor_rpm=500.0, topology="rig", synchronizer="unilateral")
+    p = plant._p
+    plant.command(motor_torque_nm=0.0)  # drive disabled: the chain coasts down
+    speeds = [plant.step(0.5).encoder_rad_s for _ in range(4)]
+    j_tot = p[L.J_M] + p[L.J_GIN] + p[L.J_S] + p[L.J_R] + p[L.J_DOUT] + p[L.J_H]
+
+    def rhs(_t: float, w: np.ndarray) -> list[float]:
+        return [-(brake_torque(w[0], p) + p[L.CM] * w[0]) / j_tot]
+
+    ref = solve_ivp(rhs, (0.0, 2.0), [500.0 * RPM], t_eval=[0.5, 1.0, 1.5, 2.0], rtol=1e-9)
+    assert speeds[-1] < 0.9 * 500.0 * RPM  # it does slow down
+    np.testing.assert_allclose(speeds, ref.y[0], rtol=0.005)
+
+
+def test_rig_engagement_reports_the_sensor_torque_and_the_difference_at_firing() -> None:
+    prm = Params().replace(control={"dspeed_rpm": 35.0})
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", motor_rpm=500.0, params=prm))
+    s = res.shifts[0]
+    assert s.engaged, s.failure
+    assert s.torque_channel == "t_sensor"
+    assert s.dspeed_rpm == pytest.approx(35.0, abs=3.0)
+    fire = next(e.t_s for e in res.events if e.kind == "step" and e.value == "fire")
+    assert s.engage_start_s == fire
+    t = res.t
+    window = (t >= s.engage_start_s) & (t <= s.lock_s + 0.2)
+    assert s.torque_peak_nm == pytest.approx(np.max(np.abs(res["t_sensor"][window])))
+    assert np.array_equal(res["t_sensor"], res["t_outshaft"])
+    assert math.isnan(s.max_jerk_mps3)  # no vehicle on the rig
+
+
+def test_rig_scenario_rejects_a_gear_path() -> None:
+    with pytest.raises(ParameterError, match="one gear"):
+        Scenario(topology="rig", gears=(1, 2))
+    with pytest.raises(ParameterError, match="topology"):
+        Scenario(topology="dyno")
+    with pytest.raises(ValueError, match="gear 1 only"):
+        Plant(gear=2, topology="rig")

@@ -1,0 +1,79 @@
+"""Unilateral Harpoon shift (ch. 3, 4.3): phases 1-7, failure modes, the two variants."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim import Params, Scenario, simulate
+
+
+def _rig(synchronizer: str, direction: str, dspeed: float = 35.0, k_rg: float | None = None):
+    prm = Params().replace(control={"dspeed_rpm": dspeed})
+    if k_rg is not None:
+        prm = prm.replace(rig={"k_rg": k_rg})
+    return simulate(
+        Scenario(
+            topology="rig",
+            synchronizer=synchronizer,
+            direction=direction,
+            motor_rpm=500.0,
+            params=prm,
+        )
+    )
+
+
+def test_unilateral_goes_through_phases_1_to_7_in_order() -> None:
+    res = _rig("unilateral", "sleeve-faster")
+    assert res.shifts[0].engaged
+    assert res.stage_sequence()[-8:] == [0, 1, 2, 3, 4, 5, 6, 7]
+
+
+def test_unilateral_refuses_when_the_sleeve_is_slower() -> None:
+    res = _rig("unilateral", "sleeve-slower")
+    s = res.shifts[0]
+    assert not s.engaged
+    assert s.dspeed_rpm < 0.0
+    assert "slower than the dog gear" in s.failure
+    assert not any(e.kind == "lock" for e in res.events)
+    assert 7 not in res.stage_sequence()
+    # It never reaches the groove either: the prong stays out of phases 5 and 6.
+    assert not {5, 6} & set(res.stage_sequence())
+
+
+def test_unilateral_refuses_a_speed_difference_too_small_for_the_spring() -> None:
+    res = _rig("unilateral", "sleeve-faster", dspeed=3.0, k_rg=20000.0)
+    s = res.shifts[0]
+    assert not s.engaged
+    assert s.dspeed_rpm > 0.0
+    assert "too small" in s.failure
+
+
+@pytest.mark.parametrize("direction", ["sleeve-faster", "sleeve-slower"])
+def test_bilateral_engages_in_both_directions(direction: str) -> None:
+    res = _rig("bilateral", direction)
+    s = res.shifts[0]
+    assert s.engaged, s.failure
+    assert (s.dspeed_rpm > 0.0) == (direction == "sleeve-faster")
+    assert res.stage_sequence()[-7:] == [0, 1, 2, 3, 4, 5, 6]
+
+
+@pytest.mark.parametrize("gears", [(1, 2), (2, 1), (3, 2)])
+def test_vehicle_shift_synchronises_the_dog_gear_below_the_sleeve(gears) -> None:  # type: ignore[no-untyped-def]
+    prm = Params().replace(control={"dspeed_rpm": 30.0})
+    res = simulate(Scenario(gears=gears, motor_rpm=1500.0, synchronizer="unilateral", params=prm))
+    s = res.shifts[0]
+    assert s.engaged, s.failure
+    # Upshifts come down through zero, downshifts up from below: both end sleeve-faster.
+    assert 27.0 <= s.dspeed_rpm <= 31.0
+    assert res.stage_sequence()[-1] == 7
+
+
+def test_multi_shift_path_of_figs_6_4_to_6_8() -> None:
+    prm = Params().replace(unilateral={"k_rg": [1000.0] * 3}, control={"dspeed_rpm": 30.0})
+    res = simulate(
+        Scenario(gears=(1, 2, 3, 2, 1), motor_rpm=1500.0, synchronizer="unilateral", params=prm)
+    )
+    assert [(s.from_gear, s.to_gear) for s in res.shifts] == [(1, 2), (2, 3), (3, 2), (2, 1)]
+    assert all(s.engaged for s in res.shifts)
+    locks = [e.value for e in res.events if e.kind == "lock"]
+    assert locks == ["gear 2", "gear 3", "gear 2", "gear 1"]

@@ -1,0 +1,73 @@
+"""Model against thesis Tables 6.1 and 6.2 (unilateral Harpoon shift, ch. 6.3-6.4).
+
+Rows and orderings the model does not meet are strict xfails: they fail the suite if they
+start to pass, so this list stays true. docs/validation.md shows every number.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from tests.validation.unilateral import ORDERINGS, ROWS, model_value, run_path, tolerance
+
+# The thesis's optimized springs cut the engagement peak and jerk 3-9x; the model's
+# engagement is a collision over ~1 ms either way (docs/validation.md, "Unilateral").
+NOT_MET = {
+    "Table 6.2: 1->2 torque peak lower with the optimized springs",
+    "Table 6.2: 2->3 torque peak lower with the optimized springs",
+    "Table 6.2: 2->1 torque peak lower with the optimized springs",
+    "Table 6.2: 2->3 max jerk lower with the optimized springs",
+    "Table 6.2: 2->1 max jerk lower with the optimized springs",
+    "Table 6.1: engaging into gear 3 takes longer with the optimized spring",
+    "Table 6.1: non-optimized engaging time falls from 1st to 2nd to 3rd gear",
+    "ch. 6.3: the 1st gear does not engage well above 13000 Nm/rad (20000)",
+}
+
+
+@pytest.mark.parametrize("springs", ["non-optimized", "optimized"])
+def test_every_shift_of_the_path_engages(springs: str) -> None:
+    shifts = run_path(springs)
+    assert len(shifts) == 4
+    assert all(s.engaged for s in shifts), [s.failure for s in shifts]
+    # The sleeve is faster than the dog gear when it leaves neutral: the unilateral rule.
+    assert all(0.0 < s.dspeed_rpm <= 31.0 for s in shifts)
+
+
+def _rows_within() -> list[tuple[str, tuple[int, int], str, str]]:
+    out = []
+    for row in ROWS:
+        tol = tolerance(row)
+        if tol is None:
+            continue
+        m = model_value(row)
+        if not (math.isfinite(m) and abs(m - row.thesis) <= tol * abs(row.thesis)):
+            out.append((row.table, row.shift, row.springs, row.metric))
+    return out
+
+
+@pytest.mark.xfail(
+    strict=True, reason="not met: the optimized-spring rows are far off; see docs/validation.md"
+)
+def test_rows_within_tolerance() -> None:
+    assert not _rows_within()
+
+
+@pytest.mark.parametrize(
+    "ordering",
+    [
+        pytest.param(o, marks=pytest.mark.xfail(strict=True, reason="not met by the model"))
+        if o.name in NOT_MET
+        else o
+        for o in ORDERINGS
+    ],
+    ids=[o.name for o in ORDERINGS],
+)
+def test_thesis_ordering(ordering) -> None:  # type: ignore[no-untyped-def]
+    assert ordering.holds()
+
+
+def test_row_list_is_the_thesis_tables() -> None:
+    assert sum(r.table == "6.1" for r in ROWS) == 12
+    assert sum(r.table == "6.2" for r in ROWS) == 16

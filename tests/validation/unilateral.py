@@ -1,0 +1,161 @@
+"""Thesis Tables 6.1 and 6.2 (unilateral Harpoon shift) and the runs that reproduce them.
+
+Both tables come from the multi-shift of Figs. 6.4-6.8, 1->2->3->2->1, once with the
+'non-optimized' 1000 Nm/rad springs on every gear and once with the optimized ones of
+Table 6.1 (10000 / 4000 / 2500). Table 6.1's gear rows are the engagements into that
+gear: 1st from 2->1 (the text names it), 2nd from 1->2 and 3rd from 2->3 (our reading).
+
+The thesis does not state the motor speed or the threshold of ch. 6.3-6.4; the runs use
+1500 rpm and 30 rpm (the threshold of ch. 6.5's studies) with the ch. 5 control
+(T = 100 Nm, t_q1 = 0.3 s, t'_q1 = 0.15 s), torque restoration on (Fig. 6.7).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+
+from sim import Params, Scenario, ShiftMetrics, simulate
+
+PATH = (1, 2, 3, 2, 1)
+SPRINGS = {"non-optimized": (1000.0, 1000.0, 1000.0), "optimized": (10000.0, 4000.0, 2500.0)}
+MOTOR_RPM = 1500.0
+DSPEED_RPM = 30.0
+CONTROL = {"demand_torque_nm": 100.0, "torque_phase_s": 0.3, "speed_phase_s": 0.15}
+
+
+@dataclass(frozen=True)
+class Row:
+    """One thesis number: which table, which engagement, which spring set, which metric."""
+
+    table: str
+    shift: tuple[int, int]
+    springs: str
+    metric: str  # ShiftMetrics attribute
+    thesis: float
+    unit: str
+
+
+# Table 6.1: engaging duration (ms) and |jerk| at the engagement point, per target gear.
+_T61 = {(2, 1): (366.02, 408.60, 13.09, 1.86), (1, 2): (305.16, 343.12, 8.76, 1.69),
+        (2, 3): (274.68, 323.14, 7.06, 1.76)}  # fmt: skip
+# Table 6.2: |max jerk| (m/s3) and |torque peak| (Nm) at the engaging point.
+_T62 = {(1, 2): (9.66, 1.39, 69.77, 14.92), (2, 3): (6.71, 1.29, 40.05, 10.36),
+        (3, 2): (10.47, 1.80, 74.01, 26.85), (2, 1): (12.76, 1.44, 103.3, 28.26)}  # fmt: skip
+
+ROWS: list[Row] = []
+for _shift, (_dn, _do, _jn, _jo) in _T61.items():
+    ROWS += [
+        Row("6.1", _shift, "non-optimized", "engaging_time_s", _dn / 1e3, "s"),
+        Row("6.1", _shift, "optimized", "engaging_time_s", _do / 1e3, "s"),
+        Row("6.1", _shift, "non-optimized", "max_jerk_mps3", _jn, "m/s3"),
+        Row("6.1", _shift, "optimized", "max_jerk_mps3", _jo, "m/s3"),
+    ]
+for _shift, (_jn, _jo, _pn, _po) in _T62.items():
+    ROWS += [
+        Row("6.2", _shift, "non-optimized", "max_jerk_mps3", _jn, "m/s3"),
+        Row("6.2", _shift, "optimized", "max_jerk_mps3", _jo, "m/s3"),
+        Row("6.2", _shift, "non-optimized", "torque_peak_nm", _pn, "Nm"),
+        Row("6.2", _shift, "optimized", "torque_peak_nm", _po, "Nm"),
+    ]
+
+PEAK_TOL = 0.25
+TIME_TOL = 0.25
+
+
+def params(springs: str, base: Params | None = None) -> Params:
+    """The parameters of one spring set."""
+    return (base or Params()).replace(
+        unilateral={"k_rg": list(SPRINGS[springs])},
+        control={**CONTROL, "dspeed_rpm": DSPEED_RPM},
+    )
+
+
+@cache
+def run_path(springs: str) -> tuple[ShiftMetrics, ...]:
+    """The multi-shift with one spring set: one ShiftMetrics per shift, in path order."""
+    res = simulate(
+        Scenario(gears=PATH, motor_rpm=MOTOR_RPM, synchronizer="unilateral", params=params(springs))
+    )
+    return tuple(res.shifts)
+
+
+def model_value(row: Row) -> float:
+    """The model's number for a row."""
+    shifts = run_path(row.springs)
+    m = next(s for s in shifts if (s.from_gear, s.to_gear) == row.shift)
+    return float(getattr(m, row.metric))
+
+
+def tolerance(row: Row) -> float | None:
+    """Relative tolerance the row is held to (jerk is shown, not held: see validation.md)."""
+    return {"torque_peak_nm": PEAK_TOL, "engaging_time_s": TIME_TOL}.get(row.metric)
+
+
+@dataclass(frozen=True)
+class Ordering:
+    """A comparison the thesis reports, checked on the model's results."""
+
+    name: str
+    holds: Callable[[], bool]
+
+
+def _value(shift: tuple[int, int], springs: str, metric: str) -> float:
+    m = next(s for s in run_path(springs) if (s.from_gear, s.to_gear) == shift)
+    return float(getattr(m, metric))
+
+
+def _lower_optimized(shift: tuple[int, int], metric: str) -> Callable[[], bool]:
+    return lambda: _value(shift, "optimized", metric) < _value(shift, "non-optimized", metric)
+
+
+def first_gear_engages(k_rg: float) -> bool:
+    """Whether the 2->1 downshift of the study engages with k_rg on the 1st gear."""
+    p = params("optimized").replace(unilateral={"k_rg": [k_rg, 4000.0, 2500.0]})
+    res = simulate(Scenario(gears=(2, 1), motor_rpm=MOTOR_RPM, synchronizer="unilateral", params=p))
+    return res.shifts[0].engaged
+
+
+ORDERINGS: list[Ordering] = [
+    *[
+        Ordering(
+            f"Table 6.2: {a}->{b} torque peak lower with the optimized springs",
+            _lower_optimized((a, b), "torque_peak_nm"),
+        )
+        for a, b in _T62
+    ],
+    *[
+        Ordering(
+            f"Table 6.2: {a}->{b} max jerk lower with the optimized springs",
+            _lower_optimized((a, b), "max_jerk_mps3"),
+        )
+        for a, b in _T62
+    ],
+    *[
+        Ordering(
+            f"Table 6.1: engaging into gear {b} takes longer with the optimized spring",
+            lambda s=(a, b): (
+                _value(s, "optimized", "engaging_time_s")
+                > _value(s, "non-optimized", "engaging_time_s")
+            ),
+        )
+        for a, b in _T61
+    ],
+    Ordering(
+        "Table 6.1: non-optimized engaging time falls from 1st to 2nd to 3rd gear",
+        lambda: (
+            _value((2, 1), "non-optimized", "engaging_time_s")
+            > _value((1, 2), "non-optimized", "engaging_time_s")
+            > _value((2, 3), "non-optimized", "engaging_time_s")
+        ),
+    ),
+    Ordering(
+        "ch. 6.3: the 1st gear engages with 13000 Nm/rad (its critical stiffness)",
+        lambda: first_gear_engages(13000.0),
+    ),
+    Ordering(
+        "ch. 6.3: the 1st gear does not engage well above 13000 Nm/rad (20000)",
+        lambda: not first_gear_engages(20000.0),
+    ),
+]
