@@ -144,7 +144,9 @@ class IoUnit:
         now = self._now_ns()
         if self._last_hb_ns is not None and now - self._last_hb_ns >= self._hb_ns:
             self.heartbeat()
-        self._pump(wait=False)
+        for _ in range(64):  # all that is waiting, but bounded: a flood must not hang the loop
+            if not self._pump(wait=False):
+                break
         if time.monotonic() - self._last_rx_wall > self._link_timeout_s:
             raise LinkLost(self.name, f"nothing from the unit for {self._link_timeout_s:g} s")
 
@@ -206,11 +208,11 @@ class IoUnit:
                 )
             self._pump(wait=True)
 
-    def _pump(self, *, wait: bool) -> None:
+    def _pump(self, *, wait: bool) -> bool:
         try:
             n = self._ser.in_waiting
             if n == 0 and not wait:
-                return
+                return False
             data = self._ser.read(max(1, n))
             if data:
                 n = self._ser.in_waiting
@@ -220,7 +222,7 @@ class IoUnit:
             # TypeError: pyserial's read on a port whose fd vanished under it.
             raise LinkLost(self.name, f"read from {self.port} failed: {e}") from e
         if not data:
-            return
+            return False
         self._last_rx_wall = time.monotonic()
         before = self._dec.crc_errors
         frames = self._dec.feed(data)
@@ -231,6 +233,7 @@ class IoUnit:
         for f in frames:
             self._crc_run = 0
             self._dispatch(f)
+        return True
 
     def _dispatch(self, f: c.Frame) -> None:
         if self._rx_seq is not None:

@@ -1,0 +1,138 @@
+"""The I/O unit driver against its emulator on a pseudo-terminal: frames, errors, faults."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+from calibration.transfer import LinearCalibration
+from drivers.base import ValveState
+from drivers.errors import DeviceRejected, DeviceTimeout, LinkLost
+from drivers.iounit import codec as c
+from drivers.iounit.unit import IoEncoder, IoTorqueSensor, IoUnit, IoValve
+from sim.devices import (
+    SimEncoder,
+    SimHardware,
+    SimMotorSpeedController,
+    SimPneumaticValve,
+    SimTorqueSensor,
+)
+from sim.emulators.iounit import IoUnitEmulator
+from sim.simulate import Plant
+
+
+@dataclass
+class Link:
+    hw: SimHardware
+    emu: IoUnitEmulator
+    unit: IoUnit
+    sim_valve: SimPneumaticValve
+
+
+@pytest.fixture
+def link() -> Iterator[Link]:
+    hw = SimHardware(Plant(), seed=3)
+    cal = LinearCalibration()
+    valve = SimPneumaticValve(hw)
+    emu = IoUnitEmulator(
+        hw,
+        torque=SimTorqueSensor(hw, cal),
+        encoder=SimEncoder(hw),
+        valve=valve,
+        motor=SimMotorSpeedController(hw),
+    )
+    unit = IoUnit(emu.port, hw.now_ns, timeout_s=0.3, link_timeout_s=0.3)
+    try:
+        unit.connect()
+        yield Link(hw, emu, unit, valve)
+    finally:
+        unit.close()
+        emu.close()
+
+
+def _ticks(link: Link, n: int) -> None:
+    for _ in range(n):
+        link.hw.tick()
+        link.unit.service()
+
+
+def test_connect_sends_hello_heartbeat_stream(link: Link) -> None:
+    types = [f.type for f in link.emu.received]
+    assert types[:3] == [c.HELLO, c.HEARTBEAT, c.STREAM]
+    assert link.emu.received[2].payload == bytes((0x07,))
+    assert link.unit.version is not None and link.unit.version.protocol == (1, 0)
+
+
+def test_valve_command_is_set_do_with_mask_and_is_acked(link: Link) -> None:
+    v = IoValve(link.unit)
+    v.engage()
+    f = link.emu.received[-1]
+    assert (f.type, f.payload) == (c.SET_DO, bytes((0x03, 0x01)))
+    v.release()
+    assert link.emu.received[-1].payload == bytes((0x03, 0x02))
+    _ticks(link, 80)
+    assert v.sensed() == ValveState.RELEASE
+
+
+def test_samples_arrive_timestamped_on_the_bench_clock(link: Link) -> None:
+    ts = IoTorqueSensor(link.unit, LinearCalibration(), link.hw.now_ns)
+    enc = IoEncoder(link.unit, link.hw.now_ns)
+    _ticks(link, 20)
+    b = ts.read()
+    e = enc.read()
+    assert len(b) == 200 and len(e) == 20
+    assert b.t_ns[-1] == link.hw.t_ns and e.t_ns[-1] == link.hw.t_ns
+    assert (b.t_ns[1:] - b.t_ns[:-1] == 100_000).all()
+    assert ts.health().ok and enc.health().ok
+
+
+def test_dac_out_of_range_is_an_error_reply(link: Link) -> None:
+    with pytest.raises(DeviceRejected) as e:
+        link.unit.command(c.SET_DAC, c.SET_DAC_FMT.pack(0, 12.0))
+    assert e.value.code == c.E_RANGE
+
+
+def test_corrupt_frame_is_counted_and_shows_as_dropout(link: Link) -> None:
+    ts = IoTorqueSensor(link.unit, LinearCalibration(), link.hw.now_ns)
+    _ticks(link, 5)
+    ts.read()
+    link.emu.corrupt_next = 1  # the next ADC block
+    _ticks(link, 5)
+    ts.read()
+    assert link.unit.crc_errors == 1
+    assert link.unit.lost_frames == 1
+    assert ts.health().dropout_count == 1
+
+
+def test_mute_unit_times_out_then_link_lost(link: Link) -> None:
+    link.emu.mute = True
+    with pytest.raises(DeviceTimeout):
+        IoValve(link.unit).engage()
+    with pytest.raises(LinkLost):
+        link.unit.service()  # nothing for longer than link_timeout_s
+
+
+def test_disconnect_is_link_lost(link: Link) -> None:
+    link.emu.disconnect()
+    with pytest.raises(LinkLost):
+        for _ in range(50):
+            link.unit.service()
+            IoValve(link.unit).engage()
+
+
+def test_missing_heartbeat_trips_watchdog_to_safe_state(link: Link) -> None:
+    IoValve(link.unit).engage()
+    for _ in range(400):  # 0.4 s of hardware time, no service(): no heartbeat
+        link.hw.tick()
+    assert link.sim_valve.commanded == ValveState.RELEASE
+    _ticks(link, 30)  # drain what queued up while nobody read (the rest was an overrun)
+    assert link.unit.status is not None and link.unit.status.watchdog == c.WD_TRIPPED
+    with pytest.raises(DeviceRejected) as e:
+        IoValve(link.unit).engage()
+    assert e.value.code == c.E_WATCHDOG
+    link.unit.command(c.CLEAR, b"")
+    link.unit.heartbeat()
+    IoValve(link.unit).engage()
+    assert link.sim_valve.commanded == ValveState.ENGAGE
