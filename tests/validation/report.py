@@ -10,6 +10,7 @@ import platform
 from pathlib import Path
 
 from sim.assumed import ASSUMED
+from tests.validation import unilateral as uni
 from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, run_all, within
 
 
@@ -67,6 +68,8 @@ def build() -> str:
         "|---|---|",
         *[f"| {o.name} | {'holds' if o.holds(results) else 'does not hold'} |" for o in ORDERINGS],
         "",
+        *_unilateral(),
+        "",
         "## Assumed values used",
         "",
         "| name | value | unit | fitted | reason |",
@@ -77,6 +80,43 @@ def build() -> str:
             f"| {name} | {_val(a.value)} | {a.unit} | {'yes' if a.fitted else 'no'} | {a.reason} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _unilateral() -> list[str]:
+    """The unilateral section: Tables 6.1 and 6.2 from the 1-2-3-2-1 multi-shift."""
+    doc = (uni.__doc__ or "").strip().splitlines()
+    lines = [
+        "## Unilateral Harpoon shift: Tables 6.1 and 6.2",
+        "",
+        *[line.strip() for line in doc[2:]],
+        "",
+        "Peaks and engaging times are held to the tolerances above; jerk is shown beside the "
+        "thesis.",
+        "",
+        "| table | shift | springs | metric | thesis | model | dev | within |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    n_held = n_ok = 0
+    for row in uni.ROWS:
+        m = uni.model_value(row)
+        tol = uni.tolerance(row)
+        ok = "-" if tol is None else ("yes" if within(m, row.thesis, tol) else "no")
+        n_held += tol is not None
+        n_ok += ok == "yes"
+        lines.append(
+            f"| {row.table} | {row.shift[0]}->{row.shift[1]} | {row.springs} | "
+            f"{row.metric} ({row.unit}) | {row.thesis:.4g} | {m:.4g} | {_pct(m, row.thesis)} | "
+            f"{ok} |"
+        )
+    lines += [
+        "",
+        f"{n_ok} of {n_held} held rows within tolerance.",
+        "",
+        "| ordering the thesis reports | model |",
+        "|---|---|",
+        *[f"| {o.name} | {'holds' if o.holds() else 'does not hold'} |" for o in uni.ORDERINGS],
+    ]
+    return lines
 
 
 if __name__ == "__main__":

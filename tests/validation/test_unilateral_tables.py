@@ -15,12 +15,15 @@ from tests.validation.unilateral import ORDERINGS, ROWS, model_value, run_path, 
 # The thesis's optimized springs cut the engagement peak and jerk 3-9x; the model's
 # engagement is a collision over ~1 ms either way (docs/validation.md, "Unilateral").
 NOT_MET = {
-    "Table 6.2: 1->2 torque peak lower with the optimized springs",
-    "Table 6.2: 2->3 torque peak lower with the optimized springs",
-    "Table 6.2: 2->1 torque peak lower with the optimized springs",
-    "Table 6.2: 2->3 max jerk lower with the optimized springs",
-    "Table 6.2: 2->1 max jerk lower with the optimized springs",
-    "Table 6.1: engaging into gear 3 takes longer with the optimized spring",
+    *[
+        f"Table 6.2: {a}->{b} {m} >= 10 % lower with the optimized springs"
+        for a, b in ((1, 2), (2, 3), (3, 2), (2, 1))
+        for m in ("torque peak", "max jerk")
+    ],
+    *[
+        f"Table 6.1: engaging into gear {g} takes >= 5 ms longer with the optimized spring"
+        for g in (2, 3)
+    ],
     "Table 6.1: non-optimized engaging time falls from 1st to 2nd to 3rd gear",
     "ch. 6.3: the 1st gear does not engage well above 13000 Nm/rad (20000)",
 }

@@ -106,8 +106,16 @@ def _value(shift: tuple[int, int], springs: str, metric: str) -> float:
     return float(getattr(m, metric))
 
 
+# An ordering holds only with a margin: the thesis's differences are 3-9x in peak and
+# jerk and 40-50 ms in time; a few percent either way is the model's noise.
+MARGIN = 0.9
+TIME_MARGIN_S = 0.005
+
+
 def _lower_optimized(shift: tuple[int, int], metric: str) -> Callable[[], bool]:
-    return lambda: _value(shift, "optimized", metric) < _value(shift, "non-optimized", metric)
+    return lambda: (
+        _value(shift, "optimized", metric) < MARGIN * _value(shift, "non-optimized", metric)
+    )
 
 
 def first_gear_engages(k_rg: float) -> bool:
@@ -120,24 +128,24 @@ def first_gear_engages(k_rg: float) -> bool:
 ORDERINGS: list[Ordering] = [
     *[
         Ordering(
-            f"Table 6.2: {a}->{b} torque peak lower with the optimized springs",
+            f"Table 6.2: {a}->{b} torque peak >= 10 % lower with the optimized springs",
             _lower_optimized((a, b), "torque_peak_nm"),
         )
         for a, b in _T62
     ],
     *[
         Ordering(
-            f"Table 6.2: {a}->{b} max jerk lower with the optimized springs",
+            f"Table 6.2: {a}->{b} max jerk >= 10 % lower with the optimized springs",
             _lower_optimized((a, b), "max_jerk_mps3"),
         )
         for a, b in _T62
     ],
     *[
         Ordering(
-            f"Table 6.1: engaging into gear {b} takes longer with the optimized spring",
+            f"Table 6.1: engaging into gear {b} takes >= 5 ms longer with the optimized spring",
             lambda s=(a, b): (
                 _value(s, "optimized", "engaging_time_s")
-                > _value(s, "non-optimized", "engaging_time_s")
+                > _value(s, "non-optimized", "engaging_time_s") + TIME_MARGIN_S
             ),
         )
         for a, b in _T61
