@@ -96,6 +96,7 @@ class IoUnit:
         self._adc: dict[int, deque[tuple[int, int, int, tuple[int, ...]]]] = {}
         self._cnt: dict[int, deque[tuple[int, int, int, tuple[int, ...]]]] = {}
         self.status: UnitStatus | None = None
+        self.do_state: int | None = None  # outputs as last reported (ACK or STATUS)
         self.errors: deque[tuple[int, int, int]] = deque(maxlen=32)
         self._offset_ns = 0
         self._last_hb_ns: int | None = None
@@ -251,8 +252,9 @@ class IoUnit:
             elif t == c.STATUS:
                 ut, do, di, wd, ef, dac = c.STATUS_FMT.unpack(f.payload)
                 self.status = UnitStatus(ut + self._offset_ns, do, di, wd, ef, dac)
+                self.do_state = do
             elif t == c.ACK:
-                _typ, ref_seq, _do = c.ACK_FMT.unpack(f.payload)
+                _typ, ref_seq, self.do_state = c.ACK_FMT.unpack(f.payload)
                 self._acks[ref_seq] = f
             elif t == c.VERSION:
                 self._acks[self._seq] = f  # the reply to the one HELLO in flight
@@ -418,8 +420,8 @@ class AnalogMotorController(MotorSpeedController):
                 t0, per, _f, vals = blocks[-1]
                 setattr(self, attr, vals[-1] * c.ADC_LSB_V * k)
                 self._t = t0 + per * (len(vals) - 1)
-        st = self._unit.status
-        enabled = bool(st is not None and st.do >> DO_DRIVE_ENABLE & 1)
+        do = self._unit.do_state
+        enabled = bool(do is not None and do >> DO_DRIVE_ENABLE & 1)
         return MotorStatus(self._t, enabled, False, 0, self._speed, self._torque)
 
     def _reset_fault(self) -> None:

@@ -1,0 +1,82 @@
+"""Rig files: bad input names the file and key; `rig check` exits by the devices' verdict."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bench import rig as rigmod
+from bench.cli import app
+
+GOOD = """
+[motor]
+backend = "sim"
+[valve]
+backend = "sim"
+[encoder]
+backend = "sim"
+[torque_sensor]
+backend = "sim"
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "r.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        (GOOD.replace('backend = "sim"\n[valve]', 'backend = "simm"\n[valve]'), "motor.backend"),
+        (GOOD.replace('"sim"', '"hardware"'), "io_unit.port"),
+        (GOOD + "[io_unit]\nport='/dev/x'\n", None),
+        (
+            GOOD.replace('backend = "sim"\n[valve]', 'backend = "sim"\nnode_id = 200\n[valve]'),
+            "motor.node_id",
+        ),
+        (GOOD.replace("[encoder]", "[encoder]\nspeed = 1"), "encoder.speed"),
+        (GOOD.replace("[valve]\nbackend", "[valve]\nbackand"), "valve.backand"),
+    ],
+)
+def test_bad_rig_names_file_and_key(tmp_path: Path, text: str, key: str | None) -> None:
+    p = write(tmp_path, text)
+    if key is None:  # a valid file: parses
+        rigmod.parse(p.read_text(), str(p))
+        return
+    with pytest.raises(rigmod.RigFileError) as e:
+        rigmod.parse(p.read_text(), str(p))
+    assert f"{p}: {key}" in str(e.value)
+
+
+def test_missing_file_names_it() -> None:
+    with pytest.raises(rigmod.RigFileError, match=r"nope\.toml"):
+        rigmod.load("nope.toml")
+
+
+def test_rig_check_sim_passes_json() -> None:
+    res = CliRunner().invoke(app, ["rig", "check", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout.strip().splitlines()[-1])
+    assert [d["device"] for d in data["devices"]] == ["valve", "motor", "encoder", "torque_sensor"]
+    assert all(d["ok"] for d in data["devices"])
+
+
+def test_rig_check_fails_when_a_device_fails(tmp_path: Path) -> None:
+    p = write(
+        tmp_path,
+        GOOD.replace('[valve]\nbackend = "sim"', '[valve]\nbackend = "sim"\ndelay_s = 0.9'),
+    )
+    res = CliRunner().invoke(app, ["rig", "check", str(p), "--json"])
+    assert res.exit_code == 1
+    data = json.loads(res.stdout.strip().splitlines()[-1])
+    assert data["devices"][0]["ok"] is False
+
+
+def test_rig_check_bad_file_exit_2(tmp_path: Path) -> None:
+    res = CliRunner().invoke(app, ["rig", "check", str(write(tmp_path, "[motor]\nbackend='x'"))])
+    assert res.exit_code == 2

@@ -1,0 +1,162 @@
+"""One behavioural suite for the devices, run against the `sim` and `emulated` rigs."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from bench import rig as rigmod
+from drivers.base import ValveState
+from drivers.errors import DriveFault
+from sim.devices import SimEncoder, SimMotorSpeedController, SimPneumaticValve, SimTorqueSensor
+
+
+@pytest.fixture(params=["sim", "emulated"])
+def rig(request: pytest.FixtureRequest) -> Iterator[rigmod.Rig]:
+    r = rigmod.load(request.param)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def run(r: rigmod.Rig, seconds: float) -> None:
+    t = r.clock.now_ns()
+    for _ in range(round(seconds * 1e9 / r.clock.tick_ns)):
+        t += r.clock.tick_ns
+        r.clock.wait_until(t)
+        r.service()
+
+
+def test_motor_ramps_to_speed_and_back(rig: rigmod.Rig) -> None:
+    rig.valve.release()  # sleeve to neutral: the motor spins the input shaft only
+    run(rig, 0.15)
+    s0 = rig.motor.read().speed_rpm
+    rig.motor.enable()
+    rig.motor.set_speed_rpm(s0 + 400)
+    run(rig, 0.1)  # 2000 rpm/s ramp: 200 rpm after 0.1 s
+    mid = rig.motor.read().speed_rpm
+    assert s0 + 120 < mid < s0 + 280
+    run(rig, 0.3)
+    assert rig.motor.read().speed_rpm == pytest.approx(s0 + 400, abs=15)
+    rig.motor.disable()
+    assert not rig.motor.read().enabled
+
+
+def test_valve_acts_after_its_delay(rig: rigmod.Rig) -> None:
+    rig.valve.release()
+    run(rig, 0.02)  # inside the 30 ms dead time: still engaged
+    assert rig.valve.sensed() == ValveState.ENGAGE
+    run(rig, 0.05)
+    assert rig.valve.sensed() == ValveState.RELEASE
+    assert rig.valve.commanded == ValveState.RELEASE
+
+
+def test_encoder_speed_matches_the_shaft(rig: rigmod.Rig) -> None:
+    for _ in range(30):
+        run(rig, 0.001)
+        blk = rig.encoder.read()
+    assert len(blk) >= 1 and np.all(blk.values == np.round(blk.values))
+    assert rig.hardware is not None
+    shaft_rpm = rig.hardware.out.encoder_rad_s * 30 / np.pi
+    assert rig.encoder.speed_rpm == pytest.approx(shaft_rpm, abs=5)
+    assert rig.encoder.health().ok
+
+
+def test_torque_blocks_at_10_khz_through_calibration(rig: rigmod.Rig) -> None:
+    rig.torque_sensor.read()
+    run(rig, 0.01)
+    b = rig.torque_sensor.read()
+    assert len(b) == 100
+    assert np.all(np.diff(b.t_ns) == 100_000)
+    assert rig.hardware is not None
+    assert np.mean(b.torque_nm) == pytest.approx(rig.hardware.out.sensor_torque_nm, abs=1.0)
+    assert rig.torque_sensor.health().ok
+
+
+def test_stale_when_not_read_and_clock_moves(rig: rigmod.Rig) -> None:
+    run(rig, 0.005)
+    rig.torque_sensor.read()
+    assert not rig.torque_sensor.health().stale
+    rig.clock.wait_until(rig.clock.now_ns() + 20_000_000)  # no service: no new data read
+    assert rig.torque_sensor.health().stale
+
+
+# --- simulated-only: faults and determinism ---------------------------------------------
+
+
+@pytest.fixture
+def simrig() -> Iterator[rigmod.Rig]:
+    r = rigmod.load("sim")
+    yield r
+    r.close()
+
+
+def test_deterministic_for_a_seed() -> None:
+    out = []
+    for _ in range(2):
+        with rigmod.load("sim") as r:
+            run(r, 0.01)
+            out.append(r.torque_sensor.read().voltage.values.copy())
+    assert np.array_equal(out[0], out[1])
+
+
+def test_telemetry_dropout_counts_and_goes_stale(simrig: rigmod.Rig) -> None:
+    ts = simrig.torque_sensor
+    assert isinstance(ts, SimTorqueSensor)
+    run(simrig, 0.005)
+    ts.read()
+    ts.inject_dropout(0.05)
+    run(simrig, 0.02)
+    assert len(ts.read()) == 0
+    assert ts.health().stale
+    run(simrig, 0.04)
+    ts.read()
+    h = ts.health()
+    assert h.dropout_count == 1 and not h.stale
+
+
+def test_out_of_range_is_flagged_not_extrapolated(simrig: rigmod.Rig) -> None:
+    ts = simrig.torque_sensor
+    assert isinstance(ts, SimTorqueSensor)
+    ts.offset_v = 20.0  # beyond the calibration's 0-10 V
+    run(simrig, 0.002)
+    b = ts.read()
+    assert not b.in_range.any() and np.isnan(b.torque_nm).all()
+    assert ts.health().out_of_range and not ts.health().ok
+
+
+def test_encoder_glitch_is_counted(simrig: rigmod.Rig) -> None:
+    enc = simrig.encoder
+    assert isinstance(enc, SimEncoder)
+    run(simrig, 0.003)
+    enc.read()
+    enc.inject_glitch(5000)
+    run(simrig, 0.002)
+    enc.read()
+    assert enc.health().glitch_count == 1
+
+
+def test_stuck_valve_does_not_move(simrig: rigmod.Rig) -> None:
+    v = simrig.valve
+    assert isinstance(v, SimPneumaticValve)
+    v.stuck = True
+    v.release()
+    run(simrig, 0.2)
+    assert v.sensed() == ValveState.ENGAGE
+
+
+def test_drive_fault_latches_until_reset(simrig: rigmod.Rig) -> None:
+    m = simrig.motor
+    assert isinstance(m, SimMotorSpeedController)
+    m.enable()
+    m.inject_fault()
+    st = m.read()
+    assert st.fault and not st.enabled and st.torque_nm == 0.0
+    with pytest.raises(DriveFault):
+        m.enable()
+    m.reset_fault()
+    m.enable()
+    assert m.read().enabled
