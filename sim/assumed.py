@@ -185,7 +185,11 @@ ASSUMED: dict[str, Assumed] = {
     ),
     "rig_brake_rated_current_a": Assumed(2.0, "A", "rated field current of the brake"),
     "rig_brake_field_current_a": Assumed(
-        0.2, "A", "field current of the runs: a light load, ~0.4 Nm at 500 rpm"
+        0.05,
+        "A",
+        "field current during engagement tests: a light load (0.03 Nm at 500 rpm), so the "
+        "released output side coasts down by only ~5 rpm/s and a 10 rpm difference lasts "
+        "through the ~0.6 s the prong takes to cross the gap; a heavier brake closes it first",
     ),
     "rig_brake_peak_speed_rpm": Assumed(
         1000.0, "rpm", "speed of the brake's torque peak (eddy-current torque-speed curve)"

@@ -182,8 +182,8 @@ def failure_reason(
     if unilateral and ring_travel_rad < opening_rad:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm): the guide ring was pushed "
-            f"{ring_travel_rad * 1e3:.1f} mrad of the {opening_rad * 1e3:.1f} mrad that open "
-            "the groove"
+            f"{ring_travel_rad * 1e3:.1f} mrad of the {opening_rad * 1e3:.1f} mrad that bring "
+            "the prong to the dog-gear chamfer"
         )
     return f"did not lock up within {t_s:.2f} s of leaving neutral"
 

@@ -27,7 +27,8 @@ def test_brake_torque_is_near_zero_at_standstill_and_rises_with_speed_and_curren
     torques = [brake_torque(w, p) for w in speeds]
     assert all(b > a for a, b in pairwise(torques))
     assert brake_torque(10.0 * RPM, p) < 0.02 * brake_torque(1000.0 * RPM, p)
-    hot = _rig_p(Params().replace(rig={"brake_field_current_a": 0.4}))  # twice the current
+    current = Params().rig.brake_field_current_a
+    hot = _rig_p(Params().replace(rig={"brake_field_current_a": 2.0 * current}))
     w = 500.0 * RPM
     drag = p[L.BRK_C] * w
     assert brake_torque(w, hot) - drag == pytest.approx(4.0 * (brake_torque(w, p) - drag))
@@ -65,7 +66,8 @@ def test_coupling_resonance_matches_the_two_inertia_closed_form() -> None:
 
 
 def test_free_spin_down_follows_the_brake_and_drag() -> None:
-    plant = Plant(gear=1, motor_rpm=500.0, topology="rig", synchronizer="unilateral")
+    prm = Params().replace(rig={"brake_field_current_a": 0.5})  # a loaded brake: ~2.5 Nm
+    plant = Plant(prm, gear=1, motor_rpm=500.0, topology="rig", synchronizer="unilateral")
     p = plant._p
     plant.command(motor_torque_nm=0.0)  # drive disabled: the chain coasts down
     speeds = [plant.step(0.5).encoder_rad_s for _ in range(4)]
