@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim import layout as L
-from sim import powertrain as pt
 from sim.kernel import run
 from sim.params import Params
 from sim.result import Event, Result, decode_events, shift_metrics
@@ -30,7 +29,7 @@ class SimulationError(RuntimeError):
 
 def check_finite(y: np.ndarray, t: float) -> None:
     """Raise SimulationError if the state has become non-finite."""
-    if not np.all(np.isfinite(y)):
+    if not math.isfinite(y.sum()):  # any inf or nan makes the sum non-finite
         raise SimulationError(f"the state became non-finite by t = {t:.4f} s: reduce numerics.dt_s")
 
 
@@ -112,6 +111,7 @@ class PlantOutputs:
     motor_rad_s: float
     sleeve_rad_s: float
     dog_rad_s: float
+    ring_rad_s: float  # the target gear's guide ring
     halfshaft_torque_nm: float
     output_torque_nm: float
     sleeve_travel_m: float
@@ -274,26 +274,38 @@ class Plant:
         return decode_events(self._ev, int(self._cnt[0]))
 
     def outputs(self) -> PlantOutputs:
-        """Read the plant's outputs now."""
-        y, d, p = self._y, self._d, self._p
+        """Read the plant's outputs now.
+
+        Plain Python on one list of the state: the bench reads this every tick, and calling
+        the compiled torque functions from Python would cost more than the arithmetic.
+        """
+        y = self._y.tolist()
+        d = self._d
+        p = self._p
         g = int(d[L.D_GEAR])
         gam = p[L.G1 + g] if g >= 0 else 1.0
         rig = p[L.TOPO] == L.TOPO_RIG
+        # eq. 9.5 (output shaft / torque-sensor shaft) and the k_3 half-shaft twist.
+        t_out = p[L.K2] * (y[L.TH_S] - p[L.GD] * y[L.TH_DOUT]) + p[L.C2] * (
+            y[L.W_S] - p[L.GD] * y[L.W_DOUT]
+        )
+        t_half = p[L.K3] * (y[L.TH_DOUT] - y[L.TH_H]) + p[L.C3] * (y[L.W_DOUT] - y[L.W_H])
         return PlantOutputs(
             t_s=self._t,
-            motor_rad_s=float(y[L.W_M]),
-            sleeve_rad_s=float(y[L.W_S]),
-            dog_rad_s=float(y[L.W_GIN] / gam),
-            halfshaft_torque_nm=float(pt.t_halfshaft(y, p)),
-            output_torque_nm=float(pt.t_output(y, p)),
-            sleeve_travel_m=float(y[L.X_S]),
+            motor_rad_s=y[L.W_M],
+            sleeve_rad_s=y[L.W_S],
+            dog_rad_s=y[L.W_GIN] / gam,
+            ring_rad_s=y[L.W_R + max(g, 0)],
+            halfshaft_torque_nm=float(t_half),
+            output_torque_nm=float(t_out),
+            sleeve_travel_m=y[L.X_S],
             stage=int(d[L.D_STAGE]),
             substate=int(d[L.D_SUB]),
             locked=bool(d[L.D_LOCK] > 0.0),
             motor_torque_nm=float(d[L.D_TM]),
-            sensor_torque_nm=float(pt.t_output(y, p)),
+            sensor_torque_nm=float(t_out),
             # Vehicle: on the output shaft. Rig: on the brake shaft (ch. 7.2).
-            encoder_angle_rad=float(y[L.TH_H] if rig else y[L.TH_S]),
-            encoder_rad_s=float(y[L.W_H] if rig else y[L.W_S]),
+            encoder_angle_rad=y[L.TH_H] if rig else y[L.TH_S],
+            encoder_rad_s=y[L.W_H] if rig else y[L.W_S],
             shift_force=float(d[L.D_FDIR]),
         )
