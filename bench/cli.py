@@ -377,9 +377,9 @@ def save_channels(result: Result, path: Path) -> None:
 # Sub-commands live in modules of their own; each adds itself to the app with
 # register(app). They are imported here, at the end, so they can use helpers from this
 # module (one line per module, e.g. `from bench import rig_cmd` then `rig_cmd.register(app)`).
-from bench import calibrate_cmd, recording_cmd, rig_cmd  # noqa: E402
+from bench import calibrate_cmd, recording_cmd, rig_cmd, run_cmd  # noqa: E402
 
-for _sub in (calibrate_cmd, recording_cmd, rig_cmd):
+for _sub in (run_cmd, calibrate_cmd, recording_cmd, rig_cmd):
     _sub.register(app)
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,272 @@
+"""`harpoon-bench run` without the terminal: rig + sequence + recorder + sequencer.
+
+``run_sequence`` composes the rig a rig file names, expands the sequence, opens the
+recording (provenance, the rig and sequence files as attachments), runs the sequencer,
+writes every result row to a CSV beside the recording as it comes, and closes the
+recording with the run's status. ``--resume`` continues an aborted or crashed sweep at
+its first unfinished condition in a new recording that names the old one.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from bench import rig as rigs
+from bench.sequence import Condition, Sequence, SequenceFileError, load
+from bench.sequencer import EXIT_ABORTED, Outcome, Sequencer
+from recordings import Metadata, Recorder, RecordingError, ResultRow, RunState, read
+
+CSV_FIELDS = (
+    "condition",
+    "repeat",
+    "motor_rpm",
+    "dspeed_rpm",
+    "dspeed_at_fire_rpm",
+    "torque_peak_nm",
+    "engaging_time_s",
+    "valve_response_s",
+    "engaged",
+    "passed",
+    "reason",
+)
+
+
+class RunInputError(ValueError):
+    """Bad input to a run (sequence, rig, resume file); the message says which and why."""
+
+
+@dataclass
+class RunResult:
+    """A finished run: its outcome and where it was written."""
+
+    outcome: Outcome
+    recording: Path | None
+    csv: Path | None
+    conditions: list[Condition]
+    sequence: Sequence
+
+
+def default_path(sequence: Sequence, folder: Path = Path("runs")) -> Path:
+    """./runs/<date>-<time>-<sequence>.mcap (a new name every second)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in sequence.name)
+    return folder / f"{stamp}-{safe}.mcap"
+
+
+def remaining_conditions(sequence: Sequence, resume: Path) -> tuple[list[Condition], str]:
+    """The conditions a resumed run still has to do, and the old run's provenance line."""
+    try:
+        old = read(resume)
+    except (RecordingError, OSError) as exc:
+        raise RunInputError(f"--resume {resume}: {exc}") from None
+    att = old.attachments.get("sequence.toml")
+    if att is None:
+        raise RunInputError(f"--resume {resume}: the recording holds no sequence.toml")
+    if att.data.decode("utf-8") != sequence.text:
+        raise RunInputError(
+            f"--resume {resume}: the sequence has changed since that run; resume with the "
+            "same sequence file"
+        )
+    state = old.status.state
+    if state is RunState.completed:
+        raise RunInputError(f"--resume {resume}: that run completed; nothing to resume")
+    done = {int(r.values["condition"]) for r in old.results if "condition" in r.values}
+    todo = [c for c in sequence.conditions() if c.index not in done]
+    return todo, f"{resume} ({state.value}: {old.status.reason or 'no reason recorded'})"
+
+
+@contextmanager
+def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[None]:
+    """Ctrl-C once: finish the engagement and stop; twice: stop now. SIGTERM: stop now."""
+    presses = 0
+
+    def on_int(_sig: int, _frame: FrameType | None) -> None:
+        nonlocal presses
+        presses += 1
+        if presses == 1:
+            seq.request_stop(
+                RunState.aborted,
+                "operator: Ctrl-C (stopped after the current engagement)",
+                immediate=False,
+                exit_code=EXIT_ABORTED,
+            )
+            notify(
+                "Ctrl-C: finishing the current engagement, then the safe state "
+                "(Ctrl-C again to stop now)"
+            )
+        else:
+            seq.request_stop(
+                RunState.aborted,
+                "operator: Ctrl-C twice (stopped at once)",
+                immediate=True,
+                exit_code=EXIT_ABORTED,
+            )
+            notify("Ctrl-C again: stopping now (the safe state still runs)")
+
+    def on_term(_sig: int, _frame: FrameType | None) -> None:
+        seq.request_stop(
+            RunState.aborted, "SIGTERM: stopped at once", immediate=True, exit_code=EXIT_ABORTED
+        )
+
+    old_int = signal.signal(signal.SIGINT, on_int)
+    old_term = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+
+
+class _CsvRows:
+    """Result rows appended to a CSV as they come (flushed: a crash keeps every row)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._f = open(path, "w", newline="", encoding="utf-8")  # closed in close()
+        self._w = csv.writer(self._f)
+        self._w.writerow(CSV_FIELDS)
+        self._f.flush()
+
+    def add(self, row: ResultRow) -> None:
+        v = row.values
+        self._w.writerow(
+            [f"{v[k]:.6g}" for k in CSV_FIELDS[:-2]]
+            + ["" if row.passed is None else ("yes" if row.passed else "no"), row.reason]
+        )
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def run_sequence(
+    sequence: str | Path | None = None,
+    rig: str | Path = "sim",
+    *,
+    out: Path | None = None,
+    record: bool = True,
+    resume: Path | None = None,
+    realtime: bool = False,
+    on_row: Callable[[ResultRow], None] | None = None,
+    on_start: Callable[[Sequencer, list[Condition]], None] | None = None,
+    on_tick: Callable[[Sequencer], None] | None = None,
+    install_signals: bool = False,
+    notify: Callable[[str], None] = lambda _msg: None,
+    watchdog_s: float = 0.5,
+) -> RunResult:
+    """Run a sequence on a rig; every ending goes through the sequencer's safe state."""
+    try:
+        seq = load(sequence)
+    except SequenceFileError as exc:
+        raise RunInputError(str(exc)) from None
+    conditions = seq.conditions()
+    resumed_from = ""
+    if resume is not None:
+        conditions, resumed_from = remaining_conditions(seq, resume)
+    try:
+        text, source = rigs.resolve(rig)
+        cfg = rigs.parse(text, source)
+    except rigs.RigFileError as exc:
+        raise RunInputError(str(exc)) from None
+    if realtime:
+        cfg = cfg.model_copy(update={"rig": cfg.rig.model_copy(update={"pace": True})})
+    path: Path | None = None
+    if record:
+        path = out if out is not None else default_path(seq)
+        if path.suffix != ".mcap":
+            raise RunInputError(f"--out {path}: a recording ends in .mcap")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.exists():
+            raise RunInputError(f"--out {path}: exists already; a run never overwrites one")
+    try:
+        base = Path(source).parent if not source.startswith("<") else Path.cwd()
+        the_rig = rigs.build(cfg, source, base)
+    except rigs.RigFileError as exc:
+        raise RunInputError(str(exc)) from None
+    recorder: Recorder | None = None
+    rows_csv: _CsvRows | None = None
+    try:
+        if path is not None:
+            recorder = Recorder(path, _metadata(the_rig, seq, source, resumed_from)).start()
+            recorder.attach("rig.toml", text.encode("utf-8"), "application/toml")
+            recorder.attach("sequence.toml", seq.text.encode("utf-8"), "application/toml")
+            cal = the_rig.torque_sensor.calibration
+            to_json = getattr(cal, "to_json", None)
+            if callable(to_json):
+                recorder.attach("calibration.json", str(to_json()).encode(), "application/json")
+            rows_csv = _CsvRows(path.with_suffix(".csv"))
+
+        def row_out(row: ResultRow) -> None:
+            if rows_csv is not None:
+                rows_csv.add(row)
+            if on_row is not None:
+                on_row(row)
+
+        sq = Sequencer(
+            the_rig,
+            seq,
+            conditions=conditions,
+            emit=recorder,
+            on_row=row_out,
+            on_tick=on_tick,
+            watchdog_s=watchdog_s,
+        )
+        if on_start is not None:
+            on_start(sq, conditions)
+        if install_signals:
+            with operator_signals(sq, notify):
+                outcome = sq.run()
+        else:
+            outcome = sq.run()
+        if recorder is not None:
+            recorder.close(outcome.status)
+    except BaseException:
+        if recorder is not None and recorder.status is None:
+            # The sequencer reached its safe state; the recorder still says how it ended.
+            from recordings import RunStatus
+
+            recorder.close(RunStatus(RunState.crashed, "harpoon-bench run failed"))
+        raise
+    finally:
+        if rows_csv is not None:
+            rows_csv.close()
+        the_rig.close()
+    return RunResult(outcome, path, rows_csv.path if rows_csv else None, conditions, seq)
+
+
+def _metadata(rig: rigs.Rig, seq: Sequence, rig_source: str, resumed_from: str) -> Metadata:
+    hw = rig.hardware
+    params = ""
+    plant: dict[str, Any] = {}
+    if hw is not None:
+        from recordings.types import dumps_params
+
+        params = dumps_params(hw.plant.params)
+        plant = {"topology": hw.plant.topology, "synchronizer": hw.plant.synchronizer}
+    extra = {
+        "sequence_name": seq.name,
+        "conditions": str(len(seq.conditions())),
+        "backends": json.dumps(rig.backends),
+        "plant": json.dumps(plant),
+    }
+    if resumed_from:
+        extra["resumed_from"] = resumed_from
+    return Metadata.for_this_process(
+        rig_file=rig_source,
+        sequence_file=seq.source,
+        calibration=rig.torque_sensor.calibration.id,
+        model_parameters=params,
+        backend=",".join(sorted(set(rig.backends.values()))),
+        seed=rig.config.rig.seed,
+        t0_ns=rig.clock.now_ns(),
+        extra=extra,
+    )

@@ -1,0 +1,229 @@
+"""`harpoon-bench run`: a bench sequence on a rig, with a live result table and a recording."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console, Group
+from rich.live import Live
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from bench.run import RunInputError, RunResult, run_sequence
+from bench.sequence import SHIPPED as SHIPPED_SEQUENCES
+from bench.sequencer import (
+    EXIT_ABORTED,
+    EXIT_BAD_INPUT,
+    EXIT_ERROR,
+    EXIT_FAILED_CRITERIA,
+    EXIT_FAULT,
+    EXIT_OK,
+    EXIT_TRIPPED,
+    Sequencer,
+)
+from recordings import ResultRow
+
+EXIT_CODES = f"""Exit codes: {EXIT_OK} completed, every engagement passed; {EXIT_FAILED_CRITERIA}
+completed, some engagement failed its criteria; {EXIT_BAD_INPUT} bad input (sequence, rig or
+resume file); {EXIT_TRIPPED} a limit trip (or a step that could not complete); {EXIT_ABORTED}
+stopped by the operator (Ctrl-C, SIGTERM); {EXIT_FAULT} a device fault, stale telemetry or
+the watchdog; {EXIT_ERROR} an internal error. Every one of them ends in the safe state."""
+
+
+def _table() -> Table:
+    t = Table(title="engagements", expand=False)
+    for col, just in (
+        ("#", "right"),
+        ("motor", "right"),
+        ("dspeed set", "right"),
+        ("at fire", "right"),
+        ("torque peak", "right"),
+        ("engaging time", "right"),
+        ("valve", "right"),
+        ("result", "left"),
+    ):
+        t.add_column(col, justify=just)  # type: ignore[arg-type]
+    return t
+
+
+def _f(v: float, fmt: str, unit: str) -> str:
+    return "-" if not math.isfinite(v) else f"{v:{fmt}} {unit}"
+
+
+def _add(table: Table, row: ResultRow) -> None:
+    v = row.values
+    verdict = "[green]pass[/]" if row.passed else f"[red]FAIL[/] {row.reason}"
+    table.add_row(
+        f"{int(v['condition'])}",
+        _f(v["motor_rpm"], ".0f", "rpm"),
+        _f(v["dspeed_rpm"], "+.1f", "rpm"),
+        _f(v["dspeed_at_fire_rpm"], "+.1f", "rpm"),
+        _f(v["torque_peak_nm"], ".2f", "Nm"),
+        _f(v["engaging_time_s"] * 1e3, ".0f", "ms"),
+        _f(v["valve_response_s"] * 1e3, ".0f", "ms"),
+        verdict,
+    )
+
+
+def register(app: typer.Typer) -> None:
+    """Add `run` to the app."""
+
+    @app.command("run", epilog=EXIT_CODES)
+    def run_cmd(
+        sequence: Annotated[
+            str | None,
+            typer.Argument(
+                help="Sequence file (TOML, docs/sequences.md) or a shipped name "
+                f"({', '.join(SHIPPED_SEQUENCES)}) [default: thesis-rig, the thesis's rig "
+                "study: 500 rpm with 10-55 rpm, 200 and 300 rpm with 35 rpm].",
+                show_default=False,
+            ),
+        ] = None,
+        rig: Annotated[
+            str,
+            typer.Option(
+                "--rig",
+                help="Rig file (TOML, docs/drivers.md) or a shipped rig: sim (every device "
+                "simulated on the plant) or emulated (the real drivers against protocol "
+                "emulators).",
+            ),
+        ] = "sim",
+        out: Annotated[
+            Path | None,
+            typer.Option(
+                "--out",
+                help="Recording to write (.mcap); the result CSV goes beside it "
+                "[default: ./runs/<date>-<time>-<sequence>.mcap].",
+                show_default=False,
+            ),
+        ] = None,
+        resume: Annotated[
+            Path | None,
+            typer.Option(
+                "--resume",
+                help="Continue an aborted or crashed run's sweep at its first unfinished "
+                "condition, in a new recording that names the old one.",
+            ),
+        ] = None,
+        dry_run: Annotated[
+            bool,
+            typer.Option(
+                "--dry-run",
+                help="Run the whole sequence on the simulated rig only, without a recording: "
+                "check every limit and print the duration to expect on the real rig.",
+            ),
+        ] = False,
+        realtime: Annotated[
+            bool,
+            typer.Option(
+                "--realtime",
+                help="Pace the simulated rig to the wall clock and report deadline misses.",
+            ),
+        ] = False,
+    ) -> None:
+        """Run a bench sequence of synchronizer engagements and record it.
+
+        Each condition of the sweep: spin up (engaged), wait for stable speed, release, set
+        the speed difference against the output side, arm, fire the valve, detect the
+        engagement (speed difference collapsed, torque peak, valve state), hold, cool down.
+        Result rows print as they come and go into the recording and a CSV beside it.
+        Ctrl-C once finishes the current engagement and stops; twice stops at once.
+        """
+        console = Console(stderr=True)
+        out_console = Console()
+        table = _table()
+        progress = Progress(
+            TextColumn("conditions"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("bench {task.fields[bench]:.1f} s"),
+            TimeRemainingColumn(),
+            console=console,
+        )
+        task = progress.add_task("run", total=None, bench=0.0)
+        live = Live(Group(table, progress), console=console, refresh_per_second=8, transient=True)
+
+        def on_start(_seq: Sequencer, conds: list[object]) -> None:
+            progress.update(task, total=len(conds))
+            live.start()
+
+        def on_row(row: ResultRow) -> None:
+            _add(table, row)
+            progress.advance(task)
+
+        def on_tick(seq: Sequencer) -> None:
+            if seq.clock.now_ns() % 100_000_000 == 0:
+                progress.update(task, bench=seq.clock.now_ns() / 1e9)
+
+        rig_name = "sim" if dry_run else rig
+        if dry_run and rig not in ("sim",):
+            console.print(f"dry run: on the simulated rig instead of {rig}")
+        try:
+            result = run_sequence(
+                sequence,
+                rig_name,
+                out=out,
+                record=not dry_run,
+                resume=resume,
+                realtime=realtime,
+                on_row=on_row,
+                on_start=on_start,  # type: ignore[arg-type]
+                on_tick=on_tick,
+                install_signals=True,
+                notify=lambda m: console.print(f"[yellow]{m}[/]"),
+            )
+        except RunInputError as exc:
+            live.stop()
+            console.print(f"[bold red]error:[/] {exc}")
+            raise typer.Exit(EXIT_BAD_INPUT) from None
+        finally:
+            live.stop()
+        _summary(out_console, console, table, result, dry_run, realtime)
+        raise typer.Exit(result.outcome.exit_code)
+
+
+def _summary(
+    out: Console, err: Console, table: Table, r: RunResult, dry_run: bool, realtime: bool
+) -> None:
+    o = r.outcome
+    out.print(table)
+    passed = sum(1 for row in o.rows if row.passed)
+    state = o.status.state.value
+    colour = "green" if o.exit_code == EXIT_OK else ("yellow" if o.exit_code == 1 else "red")
+    out.print(
+        f"[{colour}]{state}[/]: {len(o.rows)} of {len(r.conditions)} engagements, "
+        f"{passed} passed" + (f" - {o.status.reason}" if o.status.reason else "")
+    )
+    out.print(
+        f"bench time {o.bench_s:.2f} s in {o.wall_s:.2f} s wall "
+        f"({o.bench_s / o.wall_s:.1f}x real time)"
+        + (f", {o.deadline_misses} deadline misses" if realtime else "")
+    )
+    safe = o.safe
+    if safe.entered_ns >= 0:
+        out.print(
+            f"safe state: entered {(safe.entered_ns - safe.started_ns) / 1e6:.0f} ms after the "
+            f"stop, motor disabled after {(safe.complete_ns - safe.started_ns) / 1e6:.0f} ms"
+        )
+    for p in safe.problems:
+        err.print(f"[red]{p}[/]")
+    if dry_run:
+        limits = Table(title="limits: the largest value the dry run reached")
+        for col in ("quantity", "largest", "warning", "alarm", "trip", "margin to trip"):
+            limits.add_column(col, justify="right" if col != "quantity" else "left")
+        spec = r.sequence.spec.limits
+        for name, worst in o.worst.items():
+            lim = getattr(spec, name)
+            lv = [lim.warning, lim.alarm, lim.trip]
+            margin = "-" if lim.trip is None else f"{100 * (1 - worst / lim.trip):.0f} %"
+            limits.add_row(
+                name, f"{worst:.4g}", *["-" if x is None else f"{x:g}" for x in lv], margin
+            )
+        out.print(limits)
+        out.print(f"dry run: expect about {o.bench_s:.0f} s on the real rig for this sequence")
+    if r.recording is not None:
+        out.print(f"recording: {r.recording}")
+        out.print(f"results:   {r.csv}")

@@ -1,0 +1,673 @@
+"""The engagement sequencer: an explicit state machine on the bench clock.
+
+Each condition of the sweep runs the cycle
+
+    SPIN_UP -> WAIT_STABLE -> RELEASE -> SET_DSPEED -> ARM -> FIRE -> DETECT -> HOLD
+    -> COOL_DOWN -> (next condition)
+
+one tick at a time (1 kHz by default): every tick reads the four devices, passes the
+readings to the listeners (recorder, viewer), checks the limits and device health, then
+advances the current step. A failed engagement is followed by RECOVER (release, a
+sleeve-faster difference, fire) so the next condition starts engaged.
+
+Every way the loop ends (done, a limit trip, an operator stop, SIGTERM, an exception, a
+device fault, stale telemetry, the watchdog) goes through ``_safe_state``: valve
+released, motor ramped down and disabled, with timeouts, and further stop requests
+ignored until it is done. The reason is recorded with the final status.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from bench.detect import NS, Detection, EngagementDetector
+from bench.limits import Crossing, LimitMonitor
+from bench.rig import Rig
+from bench.sequence import Condition, Sequence
+from bench.signals import ChannelBuffer
+from drivers.base import ValveState
+from drivers.errors import DeviceError
+from recordings import Event, EventKind, ResultRow, RunState, RunStatus, Sample
+
+_VALVE_CODE = {ValveState.ENGAGE: 1.0, ValveState.RELEASE: -1.0, ValveState.VENT: 0.0}
+_STANDSTILL_RPM = 5.0
+
+
+class Step(StrEnum):
+    """The sequencer's states."""
+
+    SPIN_UP = "spin_up"
+    WAIT_STABLE = "wait_stable"
+    RELEASE = "release"
+    SET_DSPEED = "set_dspeed"
+    ARM = "arm"
+    FIRE = "fire"
+    DETECT = "detect"
+    HOLD = "hold"
+    COOL_DOWN = "cool_down"
+    RECOVER = "recover"
+    SAFE = "safe"
+    DONE = "done"
+
+
+# Exit codes of `harpoon-bench run` (docs/sequences.md).
+EXIT_OK = 0
+EXIT_FAILED_CRITERIA = 1
+EXIT_BAD_INPUT = 2
+EXIT_TRIPPED = 3
+EXIT_ABORTED = 4
+EXIT_FAULT = 5
+EXIT_ERROR = 6
+
+
+@dataclass(frozen=True, slots=True)
+class StopRequest:
+    """Why the run must stop, and whether now or after the current engagement."""
+
+    state: RunState
+    reason: str
+    immediate: bool
+    exit_code: int
+
+
+@dataclass(slots=True)
+class SafeReport:
+    """When the safe state was entered and completed (bench ns), and what went wrong."""
+
+    started_ns: int = -1
+    entered_ns: int = -1  # valve sensed released and the motor commanded to zero
+    complete_ns: int = -1  # motor at standstill (or ramp timeout) and disabled
+    problems: list[str] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class Outcome:
+    """How a run ended."""
+
+    status: RunStatus
+    exit_code: int
+    rows: list[ResultRow]
+    done: list[int]  # condition indices whose engagement was completed
+    safe: SafeReport
+    bench_s: float
+    wall_s: float
+    deadline_misses: int
+    worst: dict[str, float] = field(default_factory=dict)  # largest |value| per limit
+
+
+def row_fields(cond: Condition, det: Detection | None) -> tuple[dict[str, float], dict[str, str]]:
+    """The values and units of one engagement's result row."""
+    nan = math.nan
+    values = {
+        "condition": float(cond.index),
+        "repeat": float(cond.repeat),
+        "motor_rpm": cond.motor_rpm,
+        "dspeed_rpm": cond.signed_dspeed_rpm,
+        "dspeed_at_fire_rpm": det.dspeed_at_fire_rpm if det else nan,
+        "torque_peak_nm": det.torque_peak_nm if det else nan,
+        "engaging_time_s": det.engaging_time_s if det else nan,
+        "valve_response_s": det.valve_response_s if det else nan,
+        "engaged": 1.0 if det is not None and det.engaged else 0.0,
+    }
+    units = {
+        "condition": "",
+        "repeat": "",
+        "motor_rpm": "rpm",
+        "dspeed_rpm": "rpm",
+        "dspeed_at_fire_rpm": "rpm",
+        "torque_peak_nm": "Nm",
+        "engaging_time_s": "s",
+        "valve_response_s": "s",
+        "engaged": "",
+    }
+    return values, units
+
+
+class Sequencer:
+    """Run a sequence's conditions on a rig; every exit reaches the safe state."""
+
+    def __init__(
+        self,
+        rig: Rig,
+        sequence: Sequence,
+        *,
+        conditions: list[Condition] | None = None,
+        emit: Callable[[Sample], None] | None = None,
+        on_row: Callable[[ResultRow], None] | None = None,
+        on_tick: Callable[[Sequencer], None] | None = None,
+        watchdog_s: float = 0.5,
+    ) -> None:
+        self.rig = rig
+        self.seq = sequence
+        self.steps = sequence.spec.steps
+        self.criteria = sequence.spec.criteria
+        self.conditions = sequence.conditions() if conditions is None else conditions
+        self._emit_fn = emit
+        self._on_row = on_row
+        self._on_tick = on_tick
+        self.watchdog_s = watchdog_s
+        self.clock = rig.clock
+        self.limits = LimitMonitor(sequence.spec.limits)
+        self.step = Step.SPIN_UP
+        self.cond_i = 0
+        self.rows: list[ResultRow] = []
+        self.done: list[int] = []
+        self.t_ns = self.clock.now_ns()
+        self._run_t0 = self.t_ns
+        self._step_t0 = self.t_ns
+        self._since: int | None = None
+        self._detector: EngagementDetector | None = None
+        self._recovering = False
+        self._last_row_ok = True
+        self._stop: StopRequest | None = None
+        self._stop_lock = threading.Lock()
+        self._in_safe = False
+        self._beat = time.monotonic()
+        self._watchdog_armed = False
+        self._last_stage = -1
+        self.safe = SafeReport()
+        # Latest readings.
+        self.motor_rpm = 0.0
+        self.output_rpm = math.nan
+        self.torque_t = np.zeros(0, dtype=np.int64)
+        self.torque_nm = np.zeros(0)
+        self.valve_sensed: ValveState | None = None
+        self._motor_status = rig.motor.read()
+        sim = rig.hardware is not None
+        scalars = [
+            ("motor_speed_cmd_rpm", "rpm", False),
+            ("motor_speed_rpm", "rpm", False),
+            ("motor_torque_nm", "Nm", False),
+            ("encoder_speed_rpm", "rpm", False),
+            ("valve_cmd", "-1 release / 0 vent / +1 engage", False),
+            ("valve_state", "-1 release / 0 vent / +1 engage, NaN between", False),
+        ]
+        if sim:
+            scalars += [
+                ("sleeve_travel_m", "m", True),
+                ("stage", "-", True),
+                ("sleeve_speed_rpm", "rpm", True),
+                ("dog_speed_rpm", "rpm", True),
+                ("ring_speed_rpm", "rpm", True),
+                ("sensor_torque_nm", "Nm", True),
+            ]
+        self._buf = ChannelBuffer(
+            scalars,
+            [("encoder_counts", "counts"), ("torque_v", "V"), ("torque_nm", "Nm")],
+            self._emit,
+            flush_ticks=max(1, round(0.1 * NS / self.clock.tick_ns)),
+        )
+
+    # -- outside world -------------------------------------------------------------------
+
+    def request_stop(
+        self, state: RunState, reason: str, *, immediate: bool, exit_code: int
+    ) -> None:
+        """Ask the loop to stop (thread and signal safe); the first immediate request wins."""
+        with self._stop_lock:
+            cur = self._stop
+            if cur is None or (immediate and not cur.immediate):
+                self._stop = StopRequest(state, reason, immediate, exit_code)
+
+    @property
+    def stop_requested(self) -> StopRequest | None:
+        """The pending stop request, if any."""
+        return self._stop
+
+    # -- the loop -----------------------------------------------------------------------
+
+    def run(self) -> Outcome:
+        """Run every condition (or until stopped), then the safe state."""
+        wall0 = time.monotonic()
+        t_start = self.clock.now_ns()
+        watchdog = threading.Thread(target=self._watchdog, name="harpoon-watchdog", daemon=True)
+        self._watchdog_stop = threading.Event()
+        watchdog.start()
+        try:
+            self._event(EventKind.info, "start", f"{len(self.conditions)} conditions")
+            if not self.conditions:
+                self._set_step(Step.DONE)
+            else:
+                self._enter(Step.SPIN_UP)
+            next_t = self.clock.now_ns()
+            while self.step is not Step.DONE:
+                self._beat = time.monotonic()
+                self._tick()
+                stop = self._stop
+                if stop is not None and (stop.immediate or self._at_boundary()):
+                    break
+                if self._on_tick is not None:
+                    self._on_tick(self)
+                self._watchdog_armed = True
+                next_t += self.clock.tick_ns
+                self.clock.wait_until(next_t)
+        except BaseException as exc:  # every exception still reaches the safe state
+            if isinstance(exc, KeyboardInterrupt):
+                self.request_stop(
+                    RunState.aborted, "operator: interrupt", immediate=True, exit_code=EXIT_ABORTED
+                )
+            else:
+                self.request_stop(
+                    RunState.aborted,
+                    f"exception: {type(exc).__name__}: {exc}",
+                    immediate=True,
+                    exit_code=EXIT_ERROR,
+                )
+        finally:
+            self._watchdog_armed = False
+            self._safe_state()
+            self._watchdog_stop.set()
+            watchdog.join(timeout=1.0)
+            self._buf.flush()
+        stop = self._stop
+        if stop is None:
+            failed = any(r.passed is False for r in self.rows)
+            status = RunStatus(RunState.completed, "", self.t_ns)
+            code = EXIT_FAILED_CRITERIA if failed else EXIT_OK
+        else:
+            status = RunStatus(stop.state, stop.reason, self.t_ns)
+            code = stop.exit_code
+        if self.safe.problems:
+            status = RunStatus(
+                status.state,
+                (status.reason + "; " if status.reason else "") + "; ".join(self.safe.problems),
+                status.t_ns,
+            )
+        self._event(EventKind.info, "end", status.state.value, detail=status.reason)
+        self._buf.flush()
+        return Outcome(
+            status=status,
+            exit_code=code,
+            rows=self.rows,
+            done=self.done,
+            safe=self.safe,
+            bench_s=(self.t_ns - t_start) / NS,
+            wall_s=time.monotonic() - wall0,
+            deadline_misses=self.clock.deadline_misses,
+            worst=dict(self.limits.worst),
+        )
+
+    def _at_boundary(self) -> bool:
+        """Between engagements: where a 'finish the current one' stop takes effect."""
+        return self.step in (Step.SPIN_UP, Step.WAIT_STABLE, Step.COOL_DOWN, Step.DONE)
+
+    def _watchdog(self) -> None:
+        while not self._watchdog_stop.wait(0.05):
+            if self._watchdog_armed and not self._in_safe:
+                stalled = time.monotonic() - self._beat
+                if stalled > self.watchdog_s:
+                    self.request_stop(
+                        RunState.tripped,
+                        f"watchdog: the control loop stalled for more than {self.watchdog_s:g} s",
+                        immediate=True,
+                        exit_code=EXIT_FAULT,
+                    )
+
+    # -- one tick -----------------------------------------------------------------------
+
+    def _tick(self) -> None:
+        self.t_ns = self.clock.now_ns()
+        self.rig.service()
+        self._read()
+        self._watch()
+        if self._stop is not None and self._stop.immediate:
+            return
+        self._advance()
+
+    def _read(self) -> None:
+        rig, t = self.rig, self.t_ns
+        st = rig.motor.read()
+        self.motor_rpm = st.speed_rpm
+        counts = rig.encoder.read()
+        self.output_rpm = rig.encoder.speed_rpm
+        tq = rig.torque_sensor.read()
+        self.torque_t, self.torque_nm = tq.t_ns, tq.torque_nm
+        self.valve_sensed = rig.valve.sensed()
+        self._motor_status = st
+        vals = [
+            rig.motor.setpoint_rpm,
+            st.speed_rpm,
+            st.torque_nm,
+            self.output_rpm,
+            _VALVE_CODE[rig.valve.commanded],
+            _VALVE_CODE.get(self.valve_sensed, math.nan) if self.valve_sensed else math.nan,
+        ]
+        hw = rig.hardware
+        if hw is not None:
+            out = hw.out
+            vals += [
+                out.sleeve_travel_m,
+                float(out.stage),
+                out.sleeve_rad_s * 30.0 / math.pi,
+                out.dog_rad_s * 30.0 / math.pi,
+                out.ring_rad_s * 30.0 / math.pi,
+                out.sensor_torque_nm,
+            ]
+            if out.stage != self._last_stage:
+                self._last_stage = out.stage
+                self._event(EventKind.stage, "stage", str(out.stage), float(out.stage))
+        self._buf.add(t, vals)
+        self._buf.add_block("encoder_counts", counts.t_ns, counts.values)
+        self._buf.add_block("torque_v", tq.voltage.t_ns, tq.voltage.values)
+        self._buf.add_block("torque_nm", tq.t_ns, tq.torque_nm)
+
+    def _watch(self) -> None:
+        """Limits and device health: trips and faults become stop requests."""
+        st = self._motor_status
+        if st.fault:
+            self._event(EventKind.fault, "motor", f"0x{st.fault_code:04x}")
+            self.request_stop(
+                RunState.tripped,
+                f"device fault: motor drive fault 0x{st.fault_code:04x}",
+                immediate=True,
+                exit_code=EXIT_FAULT,
+            )
+        self._check("motor_speed_rpm", st.speed_rpm)
+        if self.torque_nm.size:
+            # fmax ignores the NaN of out-of-range samples (flagged by the sensor's health).
+            self._check("shaft_torque_nm", float(np.fmax.reduce(np.abs(self.torque_nm))))
+        health = self.rig.torque_sensor.health()
+        last = health.last_t_ns
+        stale_s = (self.t_ns - (last if last is not None else self._run_t0)) / NS
+        self._check("telemetry_stale_s", max(stale_s, 0.0), stale=True)
+        if self.step is Step.DETECT and self._detector is not None:
+            det = self._detector
+            if det.valve_response_ns is None:
+                self._check("valve_response_s", (self.t_ns - det.t_fire_ns) / NS)
+
+    def _check(self, quantity: str, value: float, *, stale: bool = False) -> None:
+        for c in self.limits.check(quantity, value):
+            self._crossing(c, stale=stale)
+
+    def _crossing(self, c: Crossing, *, stale: bool = False) -> None:
+        kind = {"warning": EventKind.warning, "alarm": EventKind.alarm, "trip": EventKind.trip}
+        self._event(kind[c.level], c.quantity, c.describe(), c.value)
+        if c.level == "trip":
+            reason = ("stale telemetry: " if stale else "limit trip: ") + c.describe()
+            self.request_stop(
+                RunState.tripped,
+                reason,
+                immediate=True,
+                exit_code=EXIT_FAULT if stale else EXIT_TRIPPED,
+            )
+
+    # -- the state machine ----------------------------------------------------------------
+
+    @property
+    def condition(self) -> Condition:
+        """The condition being run."""
+        return self.conditions[min(self.cond_i, len(self.conditions) - 1)]
+
+    def _elapsed(self) -> float:
+        return (self.t_ns - self._step_t0) / NS
+
+    def _set_step(self, step: Step) -> None:
+        self.step = step
+        self._step_t0 = self.t_ns
+        self._since = None
+        idx = list(Step).index(step)
+        detail = "" if step in (Step.DONE, Step.SAFE) else _describe(self.condition)
+        self._event(EventKind.step, step.value, "recover" if self._recovering else "", idx, detail)
+
+    def _enter(self, step: Step) -> None:
+        self._set_step(step)
+        rig, s, c = self.rig, self.steps, self.condition
+        if step is Step.SPIN_UP:
+            if not self._motor_enabled():
+                rig.motor.enable()
+            rig.motor.set_speed_rpm(c.motor_rpm)
+        elif step is Step.RELEASE:
+            rig.valve.release()
+        elif step is Step.FIRE:
+            rig.valve.engage()
+            dspeed = self.output_rpm - self.motor_rpm
+            self._detector = EngagementDetector(
+                self.t_ns,
+                dspeed,
+                lock_tolerance_rpm=s.lock_tolerance_rpm,
+                confirm_s=s.lock_confirm_s,
+            )
+            self._set_step(Step.DETECT)
+
+    def _motor_enabled(self) -> bool:
+        return bool(self._motor_status.enabled)
+
+    def _held(self, ok: bool, seconds: float) -> bool:
+        """True once ok has held for seconds (reset when it breaks)."""
+        if not ok:
+            self._since = None
+            return False
+        if self._since is None:
+            self._since = self.t_ns
+        return (self.t_ns - self._since) / NS >= seconds
+
+    def _advance(self) -> None:
+        s, c, step = self.steps, self.condition, self.step
+        if step is Step.SPIN_UP:
+            if abs(self.motor_rpm - c.motor_rpm) < s.stable_tolerance_rpm:
+                self._enter(Step.WAIT_STABLE)
+            elif self._elapsed() > s.spin_up_timeout_s:
+                self._fail_run(
+                    f"spin-up: {self.motor_rpm:.0f} of {c.motor_rpm:g} rpm after "
+                    f"{s.spin_up_timeout_s:g} s"
+                )
+        elif step is Step.WAIT_STABLE:
+            tol = s.stable_tolerance_rpm
+            ok = (
+                abs(self.motor_rpm - c.motor_rpm) < tol and abs(self.output_rpm - c.motor_rpm) < tol
+            )
+            if self._held(ok, s.stable_settle_s):
+                self._enter(Step.RELEASE)
+            elif self._elapsed() > s.stable_timeout_s:
+                self._fail_run(
+                    f"wait_stable: motor {self.motor_rpm:.1f} rpm, output "
+                    f"{self.output_rpm:.1f} rpm not within {tol:g} rpm of {c.motor_rpm:g} rpm "
+                    f"after {s.stable_timeout_s:g} s"
+                )
+        elif step is Step.RELEASE:
+            if self._elapsed() >= s.release_s and self.valve_sensed is ValveState.RELEASE:
+                self._enter(Step.SET_DSPEED)
+            elif self._elapsed() > s.release_s + 1.0:
+                self._fail_run("release: the valve's pressure switch never showed 'release'")
+        elif step is Step.SET_DSPEED:
+            target = self._target_dspeed()
+            self.rig.motor.set_speed_rpm(self.output_rpm - target)
+            err = (self.output_rpm - self.motor_rpm) - target
+            if self._held(abs(err) < s.dspeed_tolerance_rpm, s.dspeed_settle_s):
+                self._enter(Step.ARM)
+            elif self._elapsed() > s.dspeed_timeout_s:
+                self._finish_engagement(
+                    None,
+                    f"speed difference {target:+g} rpm not reached in {s.dspeed_timeout_s:g} s",
+                )
+        elif step is Step.ARM:
+            self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
+            if self._elapsed() >= s.arm_s:
+                problem = self._arm_problem()
+                if problem:
+                    self._fail_run(f"arm: {problem}")
+                else:
+                    self._enter(Step.FIRE)
+        elif step is Step.DETECT:
+            det = self._detector
+            assert det is not None
+            det.update(
+                self.t_ns,
+                self.output_rpm - self.motor_rpm,
+                self.torque_t,
+                self.torque_nm,
+                self.valve_sensed,
+            )
+            if det.lock_ns is not None:
+                self._set_step(Step.HOLD)
+            elif self._elapsed() > s.detect_timeout_s:
+                self._finish_engagement(
+                    det.result(), f"not engaged within {s.detect_timeout_s:g} s of firing"
+                )
+        elif step is Step.HOLD:
+            det = self._detector
+            assert det is not None and det.lock_ns is not None
+            window_ns = min(s.hold_s, 0.2) * NS
+            if self.t_ns <= det.lock_ns + window_ns:
+                det.update(self.t_ns, math.nan, self.torque_t, self.torque_nm, self.valve_sensed)
+            if (self.t_ns - det.lock_ns) / NS >= s.hold_s:
+                self._finish_engagement(det.result(), "")
+        elif step is Step.COOL_DOWN:
+            if self._elapsed() >= s.cool_down_s:
+                self.cond_i += 1
+                if self.cond_i >= len(self.conditions):
+                    self._set_step(Step.DONE)
+                else:
+                    self._enter(Step.SPIN_UP)
+
+    def _target_dspeed(self) -> float:
+        if self._recovering:
+            return self.steps.recover_dspeed_rpm
+        return self.condition.signed_dspeed_rpm
+
+    def _arm_problem(self) -> str:
+        h = self.rig.torque_sensor.health()
+        if h.stale:
+            return "torque telemetry is stale"
+        if self.valve_sensed is not ValveState.RELEASE:
+            return f"valve pressure switch shows {self.valve_sensed}, not 'release'"
+        if not math.isfinite(self.output_rpm):
+            return "no encoder speed"
+        return ""
+
+    def _finish_engagement(self, det: Detection | None, failure: str) -> None:
+        if self._recovering:
+            self._recovering = False
+            if det is None or not det.engaged:
+                self._fail_run(
+                    f"could not re-engage after condition {self.condition.index}: {failure}"
+                )
+                return
+            self._event(EventKind.info, "recovered", f"condition {self.condition.index}")
+            self._set_step(Step.COOL_DOWN)
+            return
+        c = self.condition
+        values, units = row_fields(c, det)
+        reasons = [failure] if failure else []
+        crit = self.criteria
+        if det is not None and det.engaged:
+            lo_hi = crit.torque_peak_nm
+            if lo_hi is not None and not (lo_hi[0] <= det.torque_peak_nm <= lo_hi[1]):
+                reasons.append(
+                    f"torque peak {det.torque_peak_nm:.2f} Nm outside [{lo_hi[0]:g}, {lo_hi[1]:g}]"
+                )
+            t_max = crit.max_engaging_time_s
+            if t_max is not None and det.engaging_time_s > t_max:
+                reasons.append(
+                    f"engaging time {det.engaging_time_s * 1e3:.0f} ms over {t_max * 1e3:.0f} ms"
+                )
+            self._check("engaging_time_s", det.engaging_time_s)
+        elif not crit.must_engage:
+            reasons = []
+        passed = not reasons
+        row = ResultRow(self.t_ns, c.index, values, units, passed, "; ".join(reasons))
+        self.rows.append(row)
+        self.done.append(c.index)
+        self._emit(row)
+        if self._on_row is not None:
+            self._on_row(row)
+        if det is not None and det.engaged:
+            self._set_step(Step.COOL_DOWN)
+        else:
+            # The sleeve is not in the dog gear: get it back in before the next condition.
+            self._recovering = True
+            self._enter(Step.RELEASE)
+
+    def _fail_run(self, reason: str) -> None:
+        self.request_stop(RunState.tripped, reason, immediate=True, exit_code=EXIT_TRIPPED)
+
+    # -- the safe state -------------------------------------------------------------------
+
+    def _safe_state(self) -> None:
+        """Valve released, motor ramped down and disabled; cannot be skipped, times out."""
+        self._in_safe = True
+        rig, rep = self.rig, self.safe
+        self.t_ns = self.clock.now_ns()
+        rep.started_ns = self.t_ns
+        self.step = Step.SAFE
+        self._event(EventKind.step, "safe", self._stop.reason if self._stop else "done")
+        for what, fn in (
+            ("valve release", rig.valve.release),
+            ("motor to zero", lambda: rig.motor.set_speed_rpm(0.0)),
+        ):
+            try:
+                fn()
+            except (DeviceError, OSError, ValueError) as exc:
+                rep.problems.append(f"safe state: {what} failed: {exc}")
+        deadline = self.t_ns + round(self.steps.stop_ramp_timeout_s * NS)
+        next_t = self.t_ns
+        disabled = False
+        while True:
+            try:
+                self.t_ns = self.clock.now_ns()
+                rig.service()
+                self._read()
+            except Exception as exc:  # keep going: the timeout bounds this loop
+                rep.problems.append(f"safe state: reading the devices failed: {exc}")
+                break
+            if rep.entered_ns < 0 and self.valve_sensed is ValveState.RELEASE:
+                rep.entered_ns = self.t_ns
+                self._event(EventKind.info, "safe state entered", "valve released, motor to 0")
+            stopped = abs(self.motor_rpm) < _STANDSTILL_RPM or not self._motor_status.enabled
+            if stopped or self.t_ns >= deadline or self._motor_status.fault:
+                if not stopped:
+                    rep.problems.append(
+                        f"safe state: motor still at {self.motor_rpm:.0f} rpm after "
+                        f"{self.steps.stop_ramp_timeout_s:g} s; disabled anyway"
+                    )
+                break
+            next_t += self.clock.tick_ns
+            try:
+                self.clock.wait_until(next_t)
+            except Exception as exc:
+                rep.problems.append(f"safe state: clock failed: {exc}")
+                break
+        try:
+            rig.motor.disable()
+            disabled = True
+        except (DeviceError, OSError) as exc:
+            rep.problems.append(f"safe state: motor disable failed: {exc}")
+        if rep.entered_ns < 0:
+            rep.problems.append("safe state: the valve's pressure switch never showed 'release'")
+        rep.complete_ns = self.t_ns
+        self._event(
+            EventKind.info,
+            "safe state complete",
+            "motor disabled" if disabled else "motor NOT disabled",
+            (rep.complete_ns - rep.started_ns) / NS,
+        )
+        self._in_safe = False
+
+    # -- output ---------------------------------------------------------------------------
+
+    def _emit(self, sample: Sample) -> None:
+        if self._emit_fn is not None:
+            self._emit_fn(sample)
+
+    def _event(
+        self,
+        kind: EventKind,
+        name: str,
+        value: str = "",
+        number: float = math.nan,
+        detail: str = "",
+    ) -> None:
+        self._emit(Event(self.t_ns, kind, name, value, number, detail))
+
+
+def _describe(c: Condition) -> str:
+    return f"condition {c.index}: {c.motor_rpm:g} rpm, {c.signed_dspeed_rpm:+g} rpm" + (
+        f", repeat {c.repeat}" if c.repeat else ""
+    )

@@ -1,0 +1,1 @@
+"""Shipped sequence files (package data)."""
