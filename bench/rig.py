@@ -2,12 +2,15 @@
 
 Each device names its backend, from one registry (``BACKENDS``): ``sim`` (simulated
 devices on the shared Plant), ``emulated`` (the real drivers over a pseudo-terminal to
-the I/O-unit emulator on the same Plant) or ``hardware`` (real ports). Errors name the
-file and the key. See docs/rig-files.md.
+the I/O-unit emulator and, for a ``canopen`` motor, over a python-can virtual bus to the
+CiA 402 drive emulator, all on the same Plant) or ``hardware`` (real ports). Errors name
+the file and the key. See docs/rig-files.md.
 """
 
 from __future__ import annotations
 
+import itertools
+import os
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,11 +18,20 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+import can
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from bench.clock import Clock, VirtualClock, WallClock
 from calibration.transfer import Calibration, LinearCalibration
 from drivers.base import Encoder, MotorSpeedController, PneumaticValve, TorqueSensor
+from drivers.cia402 import Cia402Motor
 from drivers.iounit.unit import (
     AnalogMotorController,
     IoEncoder,
@@ -38,6 +50,7 @@ from sim.devices import (
     SimPneumaticValve,
     SimTorqueSensor,
 )
+from sim.emulators.cia402 import Cia402Emulator
 from sim.emulators.iounit import IoUnitEmulator
 from sim.params import load_params
 from sim.simulate import Plant
@@ -92,11 +105,23 @@ class MotorSection(_M):
     rpm_per_v: Annotated[float, Field(gt=0)] = 1000.0
     nm_per_v: Annotated[float, Field(gt=0)] = 10.0
     node_id: Annotated[int, Field(ge=1, le=127)] = 1
-    can_interface: str = "socketcan"
-    can_channel: str | None = None
+    can_interface: str | None = None  # hardware: "socketcan" unless set; emulated: "virtual"
+    can_channel: str | None = None  # emulated: a fresh virtual channel per rig unless set
     bitrate: Literal[10_000, 20_000, 50_000, 125_000, 250_000, 500_000, 800_000, 1_000_000] = (
         500_000
     )
+    can_timeout_s: Annotated[float, Field(gt=0, le=10)] = 0.25  # SDO replies, state changes
+    can_stale_after_s: Annotated[float, Field(gt=0, le=10)] = 0.05  # no TPDO2 this long
+
+    @field_validator("can_interface")
+    @classmethod
+    def _known_interface(cls, v: str | None) -> str | None:
+        if v is not None and v not in can.VALID_INTERFACES:
+            raise ValueError(
+                f"unknown python-can interface {v!r}; known: "
+                + ", ".join(sorted(can.VALID_INTERFACES))
+            )
+        return v
 
 
 class ValveSection(_M):
@@ -147,13 +172,14 @@ class RigConfig(_M):
             io_hw.append("motor")
         if io_hw and not self.io_unit.port:
             raise ValueError(f"io_unit.port: required by the hardware {', '.join(io_hw)}")
-        if self.motor.transport == "canopen":
-            if self.motor.backend == "hardware" and not self.motor.can_channel:
+        m = self.motor
+        if m.transport == "canopen":
+            if m.backend == "hardware" and not m.can_channel:
                 raise ValueError("motor.can_channel: required by the hardware canopen motor")
-            if self.motor.backend != "sim":
+            if m.backend == "emulated" and m.can_interface not in (None, "virtual"):
                 raise ValueError(
-                    "motor.transport: 'canopen' is not in this build yet (issue 4 remainder); "
-                    "use 'analog'"
+                    f"motor.can_interface: {m.can_interface!r}: the emulated drive is on "
+                    "python-can's 'virtual' interface"
                 )
         return self
 
@@ -173,12 +199,16 @@ class Rig:
     backends: dict[str, str]
     hardware: SimHardware | None = None
     io_unit: IoUnit | None = None
+    sim_devices: dict[str, Any] = field(default_factory=dict)  # what the emulators front
     _closers: list[Callable[[], None]] = field(default_factory=list)
+    _services: list[Callable[[], None]] = field(default_factory=list)
 
     def service(self) -> None:
-        """Keep the links alive (I/O-unit heartbeat and input); call once per tick."""
+        """Keep the links alive (I/O-unit heartbeat, CAN input); call once per tick."""
         if self.io_unit is not None:
             self.io_unit.service()
+        for fn in self._services:
+            fn()
 
     def close(self) -> None:
         """Close drivers, emulators and ports, last opened first."""
@@ -210,6 +240,7 @@ class _Ctx:
     emulator: IoUnitEmulator | None = None
     unit: IoUnit | None = None
     now_ns: Callable[[], int] | None = None
+    services: list[Callable[[], None]] = field(default_factory=list)
 
 
 class Backend:
@@ -270,6 +301,8 @@ class _IoBackend(Backend):
 
     def motor(self, ctx: _Ctx) -> MotorSpeedController:
         m = ctx.cfg.motor
+        if m.transport == "canopen":
+            return self._can_motor(ctx)
         return AnalogMotorController(
             self._unit(ctx),
             rpm_per_v=m.rpm_per_v,
@@ -280,6 +313,30 @@ class _IoBackend(Backend):
 
     def valve(self, ctx: _Ctx) -> PneumaticValve:
         return IoValve(self._unit(ctx))
+
+    def _can_motor(self, ctx: _Ctx) -> MotorSpeedController:
+        raise NotImplementedError
+
+    def _connect_can(
+        self, ctx: _Ctx, interface: str, channel: str, max_torque_nm: float | None
+    ) -> Cia402Motor:
+        m = ctx.cfg.motor
+        assert ctx.now_ns is not None
+        drv = Cia402Motor(
+            ctx.now_ns,
+            node_id=m.node_id,
+            interface=interface,
+            channel=channel,
+            bitrate=m.bitrate,
+            max_speed_rpm=m.max_speed_rpm,
+            max_torque_nm=max_torque_nm,
+            timeout_s=m.can_timeout_s,
+            stale_after_s=m.can_stale_after_s,
+        )
+        ctx.closers.append(drv.close)
+        drv.connect()
+        ctx.services.append(drv.service)
+        return drv
 
     def encoder(self, ctx: _Ctx) -> Encoder:
         e = ctx.cfg.encoder
@@ -322,13 +379,21 @@ class EmulatedBackend(_IoBackend):
                 torque=dev["torque_sensor"],
                 encoder=dev["encoder"],
                 valve=dev["valve"],
-                motor=dev["motor"] if m.backend == "emulated" else None,
+                motor=dev["motor"] if m.backend == "emulated" and m.transport == "analog" else None,
                 rpm_per_v=m.rpm_per_v,
                 nm_per_v=m.nm_per_v,
             )
             ctx.closers.append(ctx.emulator.close)
             ctx.unit = self._open(ctx, ctx.emulator.port)
         return ctx.unit
+
+    def _can_motor(self, ctx: _Ctx) -> MotorSpeedController:
+        m, sim_motor = ctx.cfg.motor, _sim_devices(ctx)["motor"]
+        assert ctx.hw is not None
+        channel = m.can_channel or f"harpoon-{ctx.cfg.rig.name}-{os.getpid()}-{next(_CHANNELS)}"
+        emu = Cia402Emulator(ctx.hw, sim_motor, channel=channel, node_id=m.node_id)
+        ctx.closers.append(emu.close)
+        return self._connect_can(ctx, "virtual", channel, sim_motor.max_torque_nm)
 
 
 class HardwareBackend(_IoBackend):
@@ -337,6 +402,14 @@ class HardwareBackend(_IoBackend):
             assert ctx.cfg.io_unit.port is not None
             ctx.unit = self._open(ctx, ctx.cfg.io_unit.port)
         return ctx.unit
+
+    def _can_motor(self, ctx: _Ctx) -> MotorSpeedController:
+        m = ctx.cfg.motor
+        assert m.can_channel is not None
+        return self._connect_can(ctx, m.can_interface or "socketcan", m.can_channel, None)
+
+
+_CHANNELS = itertools.count(1)  # virtual CAN channels: one per emulated rig in a process
 
 
 BACKENDS: dict[str, Backend] = {
@@ -425,6 +498,8 @@ def build(cfg: RigConfig, source: str = "<config>", base: Path | None = None) ->
         hardware=ctx.hw,
         io_unit=ctx.unit,
         _closers=closers,
+        _services=ctx.services,
+        sim_devices=ctx.sim_dev,
         **devices,
     )
 

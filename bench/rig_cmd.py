@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Annotated
@@ -82,7 +83,8 @@ def check(r: rigmod.Rig, *, speed_step_rpm: float = 300.0) -> list[CheckRow]:
                 raise DeviceError(
                     "motor", f"at {m.read().speed_rpm:.0f} rpm 2 s after {target:.0f}"
                 )
-            parts.append(f"{target:.0f} rpm in {dt * 1e3:.0f} ms")
+            shown = 0.0 if abs(target) < 0.5 else target  # no "-0 rpm"
+            parts.append(f"{shown:.0f} rpm in {dt * 1e3:.0f} ms")
         m.disable()
         st = m.read()
         if st.fault:
@@ -116,8 +118,14 @@ def check(r: rigmod.Rig, *, speed_step_rpm: float = 300.0) -> list[CheckRow]:
     try:
         _run(r, 0.01)
         r.clock.wait_until(r.clock.now_ns() + r.clock.tick_ns)
-        r.service()
-        blk = r.torque_sensor.read()
+        # The tick's block may still be on the wire (emulated I/O unit): wait for it, briefly.
+        deadline = time.monotonic() + 0.1
+        while True:
+            r.service()
+            blk = r.torque_sensor.read()
+            if len(blk) or time.monotonic() > deadline:
+                break
+            time.sleep(0.001)
         h = r.torque_sensor.health()
         tq = float(blk.torque_nm[-1]) if len(blk) else math.nan
         rows.append(

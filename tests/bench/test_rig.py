@@ -22,6 +22,16 @@ backend = "sim"
 backend = "sim"
 """
 
+HW_CAN = (
+    GOOD.replace('"sim"', '"hardware"').replace(
+        'backend = "hardware"\n[valve]', 'backend = "hardware"\ntransport = "canopen"\n[valve]'
+    )
+    + "[io_unit]\nport = '/dev/ttyACM0'\n"
+)
+EMU_CAN = GOOD.replace('"sim"', '"emulated"').replace(
+    'backend = "emulated"\n[valve]', 'backend = "emulated"\ntransport = "canopen"\n[valve]'
+)
+
 
 def write(tmp_path: Path, text: str) -> Path:
     p = tmp_path / "r.toml"
@@ -40,6 +50,30 @@ def write(tmp_path: Path, text: str) -> Path:
             "motor.node_id",
         ),
         (GOOD.replace("[encoder]", "[encoder]\nspeed = 1"), "encoder.speed"),
+        (HW_CAN, "motor.can_channel"),
+        (
+            HW_CAN.replace('transport = "canopen"', 'transport = "canopen"\ncan_channel = "can0"'),
+            None,
+        ),
+        (
+            HW_CAN.replace('transport = "canopen"', 'can_channel = "can0"\ncan_interface = "x"'),
+            "motor.can_interface",
+        ),
+        (
+            HW_CAN.replace('transport = "canopen"', 'can_channel = "can0"\nbitrate = 123'),
+            "motor.bitrate",
+        ),
+        (
+            EMU_CAN.replace(
+                'transport = "canopen"', 'transport = "canopen"\ncan_interface = "pcan"'
+            ),
+            "motor.can_interface",
+        ),
+        (
+            EMU_CAN.replace('transport = "canopen"', 'transport = "canopen"\nnode_id = 0'),
+            "motor.node_id",
+        ),
+        (EMU_CAN, None),
         (GOOD.replace("[valve]\nbackend", "[valve]\nbackand"), "valve.backand"),
     ],
 )
@@ -80,3 +114,34 @@ def test_rig_check_fails_when_a_device_fails(tmp_path: Path) -> None:
 def test_rig_check_bad_file_exit_2(tmp_path: Path) -> None:
     res = CliRunner().invoke(app, ["rig", "check", str(write(tmp_path, "[motor]\nbackend='x'"))])
     assert res.exit_code == 2
+
+
+def test_rig_check_emulated_canopen_passes_json() -> None:
+    res = CliRunner().invoke(app, ["rig", "check", "emulated", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout.strip().splitlines()[-1])
+    assert all(d["ok"] for d in data["devices"]), data
+
+
+def test_shipped_rigs_are_the_rig_topology() -> None:
+    for name in rigmod.SHIPPED:
+        cfg = rigmod.parse(*rigmod.resolve(name))
+        assert (cfg.plant.topology, cfg.plant.synchronizer, cfg.plant.gear) == (
+            "rig",
+            "unilateral",
+            1,
+        )
+    assert rigmod.parse(*rigmod.resolve("emulated")).motor.transport == "canopen"
+
+
+def test_emulated_analog_motor_still_works(tmp_path: Path) -> None:
+    text, _ = rigmod.resolve("emulated")
+    p = write(tmp_path, text.replace('transport = "canopen"', 'transport = "analog"'))
+    with rigmod.load(p) as r:
+        assert type(r.motor).__name__ == "AnalogMotorController"
+        r.motor.enable()
+        r.motor.set_speed_rpm(200.0)
+        for _ in range(200):
+            r.clock.wait_until(r.clock.now_ns() + r.clock.tick_ns)
+            r.service()
+        assert r.motor.read().speed_rpm > 100.0

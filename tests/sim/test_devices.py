@@ -84,6 +84,25 @@ def test_stale_when_not_read_and_clock_moves(rig: rigmod.Rig) -> None:
     assert rig.torque_sensor.health().stale
 
 
+def test_drive_fault_latches_until_reset(rig: rigmod.Rig) -> None:
+    sim_motor = rig.sim_devices["motor"]  # the drive behind the driver (itself, for sim)
+    assert isinstance(sim_motor, SimMotorSpeedController)
+    m = rig.motor
+    m.enable()
+    run(rig, 0.002)
+    sim_motor.inject_fault(0x2310)
+    run(rig, 0.002)
+    st = m.read()
+    assert st.fault and not st.enabled and st.fault_code == 0x2310
+    with pytest.raises(DriveFault):
+        m.enable()
+    m.reset_fault()
+    assert not m.read().fault
+    m.enable()
+    run(rig, 0.002)
+    assert m.read().enabled
+
+
 # --- simulated-only: faults and determinism ---------------------------------------------
 
 
@@ -146,17 +165,3 @@ def test_stuck_valve_does_not_move(simrig: rigmod.Rig) -> None:
     v.release()
     run(simrig, 0.2)
     assert v.sensed() == ValveState.ENGAGE
-
-
-def test_drive_fault_latches_until_reset(simrig: rigmod.Rig) -> None:
-    m = simrig.motor
-    assert isinstance(m, SimMotorSpeedController)
-    m.enable()
-    m.inject_fault()
-    st = m.read()
-    assert st.fault and not st.enabled and st.torque_nm == 0.0
-    with pytest.raises(DriveFault):
-        m.enable()
-    m.reset_fault()
-    m.enable()
-    assert m.read().enabled
