@@ -38,6 +38,7 @@ from recordings import Event, EventKind, ResultRow, RunState, RunStatus, Sample
 
 _VALVE_CODE = {ValveState.ENGAGE: 1.0, ValveState.RELEASE: -1.0, ValveState.VENT: 0.0}
 _STANDSTILL_RPM = 5.0
+_VALVE_SAFE_TIMEOUT_S = 1.0  # the pressure switch must show 'release' within this
 
 
 class Step(StrEnum):
@@ -607,6 +608,7 @@ class Sequencer:
             except (DeviceError, OSError, ValueError) as exc:
                 rep.problems.append(f"safe state: {what} failed: {exc}")
         deadline = self.t_ns + round(self.steps.stop_ramp_timeout_s * NS)
+        valve_deadline = self.t_ns + round(_VALVE_SAFE_TIMEOUT_S * NS)
         next_t = self.t_ns
         disabled = False
         while True:
@@ -620,14 +622,21 @@ class Sequencer:
             if rep.entered_ns < 0 and self.valve_sensed is ValveState.RELEASE:
                 rep.entered_ns = self.t_ns
                 self._event(EventKind.info, "safe state entered", "valve released, motor to 0")
-            stopped = abs(self.motor_rpm) < _STANDSTILL_RPM or not self._motor_status.enabled
-            if stopped or self.t_ns >= deadline or self._motor_status.fault:
+            stopped = abs(self.motor_rpm) < _STANDSTILL_RPM or self._motor_status.fault
+            released = rep.entered_ns >= 0 or self.t_ns >= valve_deadline
+            if (stopped and released) or self.t_ns >= deadline:
                 if not stopped:
                     rep.problems.append(
                         f"safe state: motor still at {self.motor_rpm:.0f} rpm after "
                         f"{self.steps.stop_ramp_timeout_s:g} s; disabled anyway"
                     )
                 break
+            if self._motor_status.fault or not self._motor_status.enabled:
+                # A faulted or disabled drive cannot ramp: make sure it stays off.
+                try:
+                    rig.motor.disable()
+                except (DeviceError, OSError) as exc:
+                    rep.problems.append(f"safe state: motor disable failed: {exc}")
             next_t += self.clock.tick_ns
             try:
                 self.clock.wait_until(next_t)

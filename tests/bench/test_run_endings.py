@@ -1,0 +1,195 @@
+"""Every way a run ends reaches the safe state, and the recording says why (issue 6).
+
+Each test ends a short run on the `sim` rig one way and checks, from the outcome and from
+the recording: the safe state entered (valve released at the pressure switch, motor
+commanded to zero) within 100 ms of bench time of the stop, the motor disabled after it,
+the final status and its reason, and the exit code.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.run import RunInputError, RunResult, run_sequence
+from bench.sequencer import (
+    EXIT_ABORTED,
+    EXIT_ERROR,
+    EXIT_FAULT,
+    EXIT_OK,
+    EXIT_TRIPPED,
+    Sequencer,
+)
+from recordings import RunState, read
+
+SAFE_WITHIN_NS = 100_000_000  # the issue's target: 100 ms of bench time
+
+SHORT = """
+[sequence]
+name = "short"
+[steps]
+stable_settle_s = 0.1
+hold_s = 0.1
+cool_down_s = 0.05
+[[sweep]]
+motor_rpm = [500.0]
+dspeed_rpm = [30.0, 40.0]
+"""
+
+
+def _run(tmp_path: Path, hook=None, text: str = SHORT, **kw) -> RunResult:  # type: ignore[no-untyped-def]
+    seq = tmp_path / "seq.toml"
+    seq.write_text(text, encoding="utf-8")
+    return run_sequence(seq, "sim", out=tmp_path / "run.mcap", on_tick=hook, **kw)
+
+
+def _at(t_s: float, action):  # type: ignore[no-untyped-def]
+    """A tick hook that runs action(seq) once, at the first tick at or after t_s."""
+    fired = []
+
+    def hook(seq: Sequencer) -> None:
+        if not fired and seq.clock.now_ns() >= t_s * 1e9:
+            fired.append(True)
+            action(seq)
+
+    return hook
+
+
+def _check_safe(
+    res: RunResult, state: RunState, reason: str, code: int, *, ramped: bool = True
+) -> None:
+    o = res.outcome
+    assert o.exit_code == code, o.status
+    assert o.status.state is state
+    assert reason in o.status.reason
+    safe = o.safe
+    assert not safe.problems, safe.problems
+    assert 0 <= safe.entered_ns - safe.started_ns <= SAFE_WITHIN_NS
+    assert safe.complete_ns >= safe.entered_ns
+    rec = read(res.recording)  # type: ignore[arg-type]
+    assert rec.finished
+    assert rec.status.state is state
+    assert reason in rec.status.reason
+    valve = rec.signals["valve_cmd"]
+    assert valve.values[-1] == -1.0  # released
+    assert rec.signals["motor_speed_cmd_rpm"].values[-1] == 0.0
+    if ramped:  # a faulted drive cannot ramp: it is disabled and the motor coasts
+        assert abs(rec.signals["motor_speed_rpm"].values[-1]) < 5.0
+    done = [e for e in rec.events if e.name == "safe state complete"]
+    assert done and done[-1].value == "motor disabled"
+
+
+def test_done(tmp_path: Path) -> None:
+    res = _run(tmp_path)
+    _check_safe(res, RunState.completed, "", EXIT_OK)
+    assert [int(r.values["condition"]) for r in res.outcome.rows] == [0, 1]
+    assert all(r.passed for r in res.outcome.rows)
+
+
+def test_limit_trip(tmp_path: Path) -> None:
+    text = SHORT + "[limits.shaft_torque_nm]\nwarning = 3.0\nalarm = 4.0\ntrip = 5.0\n"
+    res = _run(tmp_path, text=text)
+    _check_safe(res, RunState.tripped, "limit trip: shaft_torque_nm", EXIT_TRIPPED)
+    rec = read(res.recording)  # type: ignore[arg-type]
+    assert [e.kind.value for e in rec.events if e.name == "shaft_torque_nm"] == [
+        "warning",
+        "alarm",
+        "trip",
+    ]
+
+
+def test_ctrl_c_once_finishes_the_engagement_then_stops(tmp_path: Path) -> None:
+    hook = _at(1.5, lambda _s: os.kill(os.getpid(), signal.SIGINT))
+    res = _run(tmp_path, hook, install_signals=True)
+    _check_safe(res, RunState.aborted, "Ctrl-C (stopped after the current engagement)",
+                EXIT_ABORTED)  # fmt: skip
+    assert [int(r.values["condition"]) for r in res.outcome.rows] == [0]  # finished, not 1
+
+
+def test_ctrl_c_twice_stops_at_once(tmp_path: Path) -> None:
+    def twice(_s: Sequencer) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    res = _run(tmp_path, _at(1.5, twice), install_signals=True)
+    _check_safe(res, RunState.aborted, "Ctrl-C twice", EXIT_ABORTED)
+    assert res.outcome.rows == []
+
+
+def test_sigterm_stops_at_once(tmp_path: Path) -> None:
+    res = _run(tmp_path, _at(1.5, lambda _s: os.kill(os.getpid(), signal.SIGTERM)),
+               install_signals=True)  # fmt: skip
+    _check_safe(res, RunState.aborted, "SIGTERM", EXIT_ABORTED)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
+
+
+def test_exception(tmp_path: Path) -> None:
+    def boom(_s: Sequencer) -> None:
+        raise RuntimeError("injected failure")
+
+    res = _run(tmp_path, _at(1.0, boom))
+    _check_safe(res, RunState.aborted, "exception: RuntimeError: injected failure", EXIT_ERROR)
+
+
+def test_device_fault(tmp_path: Path) -> None:
+    res = _run(tmp_path, _at(1.0, lambda s: s.rig.motor.inject_fault(0x2310)))  # type: ignore[attr-defined]
+    _check_safe(
+        res, RunState.tripped, "device fault: motor drive fault 0x2310", EXIT_FAULT, ramped=False
+    )
+
+
+def test_stale_telemetry(tmp_path: Path) -> None:
+    res = _run(tmp_path, _at(1.0, lambda s: s.rig.torque_sensor.inject_dropout(1.0)))  # type: ignore[attr-defined]
+    _check_safe(res, RunState.tripped, "stale telemetry: telemetry_stale_s", EXIT_FAULT)
+    rec = read(res.recording)  # type: ignore[arg-type]
+    trip = next(e for e in rec.events if e.kind.value == "trip")
+    assert 1.0 + 0.05 <= trip.t_ns / 1e9 <= 1.0 + 0.06  # at the trip level, 50 ms
+
+
+def test_watchdog(tmp_path: Path) -> None:
+    res = _run(tmp_path, _at(1.0, lambda _s: time.sleep(0.6)), watchdog_s=0.2)
+    _check_safe(res, RunState.tripped, "watchdog: the control loop stalled", EXIT_FAULT)
+
+
+def test_a_failed_engagement_is_a_row_and_the_rig_recovers(tmp_path: Path) -> None:
+    # The unilateral prototype refuses a slower sleeve: a failed row, then the sequencer
+    # re-engages with the sleeve faster and runs the next condition.
+    text = SHORT.replace(
+        "dspeed_rpm = [30.0, 40.0]",
+        'dspeed_rpm = [30.0]\ndirection = ["sleeve-slower", "sleeve-faster"]',
+    ).replace("[steps]", "[steps]\ndetect_timeout_s = 0.6")
+    res = _run(tmp_path, text=text)
+    o = res.outcome
+    assert o.exit_code == 1  # completed, a row failed its criteria
+    first, second = o.rows
+    assert not first.passed and "not engaged" in first.reason
+    assert first.values["dspeed_at_fire_rpm"] < 0.0
+    assert second.passed and second.values["engaged"] == 1.0
+    rec = read(res.recording)  # type: ignore[arg-type]
+    assert any(e.name == "recovered" for e in rec.events)
+
+
+def test_bad_inputs_are_refused_before_anything_moves(tmp_path: Path) -> None:
+    with pytest.raises(RunInputError, match="cannot read the sequence"):
+        run_sequence(tmp_path / "missing.toml", "sim", out=tmp_path / "x.mcap")
+    with pytest.raises(RunInputError, match="rig"):
+        run_sequence(None, tmp_path / "missing-rig.toml", out=tmp_path / "x.mcap")
+    (tmp_path / "x.mcap").write_bytes(b"")
+    with pytest.raises(RunInputError, match="exists already"):
+        run_sequence(None, "sim", out=tmp_path / "x.mcap")
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_csv_beside_the_recording_holds_every_row(tmp_path: Path) -> None:
+    res = _run(tmp_path)
+    lines = Path(res.csv).read_text(encoding="utf-8").splitlines()  # type: ignore[arg-type]
+    assert lines[0].startswith("condition,repeat,motor_rpm,dspeed_rpm")
+    assert len(lines) == 3
+    rec = read(res.recording)  # type: ignore[arg-type]
+    peaks = [r.values["torque_peak_nm"] for r in rec.results]
+    assert np.allclose(peaks, [float(x.split(",")[5]) for x in lines[1:]], rtol=1e-5)
