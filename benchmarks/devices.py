@@ -1,5 +1,8 @@
 """Cost of a 1 kHz control tick through the four simulated devices; emulated round trips.
 
+Emulated: the I/O unit's command ACK and sample block, the CiA 402 drive's speed command
+(RPDO -> next tick's TPDO2) and an SDO round trip.
+
 Prints each number with its ratio to the bare Plant.step(1 ms) measured in the same run;
 the last line is one JSON object. Target: a simulated bench second <= 50 ms of wall time.
 """
@@ -14,6 +17,7 @@ from pathlib import Path
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
 
 from bench import rig as rigmod  # noqa: E402
+from drivers.cia402 import VELOCITY_ACTUAL, Cia402Motor  # noqa: E402
 from sim.simulate import Plant  # noqa: E402
 
 
@@ -52,7 +56,11 @@ def main() -> None:
     sim_s = _best(bench_second)
     r.close()
 
-    e = rigmod.load("emulated")
+    # The I/O unit's figures with the analog motor (SET_DAC -> ACK), as before the CAN drive.
+    text, src = rigmod.resolve("emulated")
+    e = rigmod.build(
+        rigmod.parse(text.replace('transport = "canopen"', 'transport = "analog"'), src)
+    )
     e.valve.release()
     e.motor.enable()
     n = 200
@@ -73,13 +81,41 @@ def main() -> None:
     block_rt = sorted(samples)[n // 2]
     e.close()
 
+    # The CiA 402 drive (the shipped emulated rig): RPDO target velocity -> the drive takes
+    # it in the next tick -> that tick's TPDO2 read back; and one SDO upload (a confirmed
+    # request/response through the emulator's thread).
+    c = rigmod.load("emulated")
+    m = c.motor
+    assert isinstance(m, Cia402Motor)
+    m.enable()
+    can_rt, sdo_rt = [], []
+    for k in range(n):
+        t1 = time.perf_counter()
+        m.set_speed_rpm(200.0 + k % 2)
+        c.clock.wait_until(c.clock.now_ns() + c.clock.tick_ns)
+        m.read()
+        can_rt.append(time.perf_counter() - t1)
+    tick = _best(lambda: c.clock.wait_until(c.clock.now_ns() + c.clock.tick_ns), 50)
+    for _ in range(50):
+        t1 = time.perf_counter()
+        m._sdo_read(VELOCITY_ACTUAL, signed=True)
+        sdo_rt.append(time.perf_counter() - t1)
+    c.close()
+    can_cmd = sorted(can_rt)[n // 2]
+    sdo = sorted(sdo_rt)[len(sdo_rt) // 2]
+
     print(f"bare Plant.step(1 ms) x 1000:          {base * 1e3:7.2f} ms  (1.00)")
     print(
         f"sim rig, 1 bench second (4 devices):   {sim_s * 1e3:7.2f} ms  ({sim_s / base:.2f}x)"
         f"  target <= 50 ms: {'met' if sim_s <= 0.05 else 'NOT met'}"
     )
-    print(f"emulated speed command round trip:     {cmd_rt * 1e6:7.1f} us")
+    print(f"emulated speed command round trip:     {cmd_rt * 1e6:7.1f} us  (analog, SET_DAC->ACK)")
     print(f"emulated tick -> sample block (median):{block_rt * 1e6:7.1f} us")
+    print(
+        f"CANopen speed command -> TPDO (median):{can_cmd * 1e6:7.1f} us  (RPDO, 1 tick "
+        f"{tick * 1e6:.0f} us, TPDO2 read back)"
+    )
+    print(f"CANopen SDO upload round trip (median):{sdo * 1e6:7.1f} us")
     print(
         json.dumps(
             {
@@ -89,6 +125,9 @@ def main() -> None:
                 "target_ms": 50.0,
                 "emulated_command_rt_us": round(cmd_rt * 1e6, 1),
                 "emulated_block_rt_us": round(block_rt * 1e6, 1),
+                "canopen_speed_cmd_rt_us": round(can_cmd * 1e6, 1),
+                "canopen_tick_us": round(tick * 1e6, 1),
+                "canopen_sdo_rt_us": round(sdo * 1e6, 1),
             }
         )
     )
