@@ -1,0 +1,131 @@
+"""harpoon-bench run end to end: the default sequence on both shipped rigs, resume, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from bench.cli import app
+from bench.run import RunInputError, run_sequence
+from bench.sequence import load
+from recordings import RunState, read
+
+runner = CliRunner()
+
+FIVE = """
+[sequence]
+name = "five"
+[steps]
+stable_settle_s = 0.1
+hold_s = 0.1
+cool_down_s = 0.05
+[[sweep]]
+motor_rpm = [500.0]
+dspeed_rpm = [25.0, 30.0, 35.0, 40.0, 45.0]
+"""
+
+
+@pytest.mark.parametrize("rig", ["sim", "emulated"])
+def test_default_sequence_end_to_end(rig: str, tmp_path: Path) -> None:
+    res = run_sequence(None, rig, out=tmp_path / "run.mcap")
+    o = res.outcome
+    assert o.status.state is RunState.completed, o.status
+    expected = [(c.motor_rpm, c.signed_dspeed_rpm) for c in load().conditions()]
+    got = [(r.values["motor_rpm"], r.values["dspeed_rpm"]) for r in o.rows]
+    assert got == expected
+    assert all(r.values["engaged"] == 1.0 for r in o.rows)
+    rec = read(tmp_path / "run.mcap")
+    assert rec.finished and rec.status.state is RunState.completed
+    assert [(r.values["motor_rpm"], r.values["dspeed_rpm"]) for r in rec.results] == expected
+    assert {"rig.toml", "sequence.toml"} <= set(rec.attachments)
+    assert rec.metadata.backend == ("sim" if rig == "sim" else "emulated")
+    # The plant's truth rides along for simulated rigs; the sensors' view is the signals.
+    assert {"sleeve_travel_m", "stage"} <= set(rec.plant)
+    assert {"torque_nm", "encoder_speed_rpm", "valve_state"} <= set(rec.signals)
+
+
+def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(tmp_path: Path) -> None:
+    seq = tmp_path / "five.toml"
+    seq.write_text(FIVE, encoding="utf-8")
+    first = tmp_path / "first.mcap"
+    launch = "import sys; from bench.cli import app; sys.argv[0] = 'harpoon-bench'; app()"
+    # Paced to the wall clock, so the kill lands mid-sweep whatever the machine's speed.
+    cmd = [sys.executable, "-c", launch, "run", str(seq), "--out", str(first), "--realtime"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    csv = first.with_suffix(".csv")
+    deadline = time.monotonic() + 60.0
+    try:
+        while time.monotonic() < deadline:  # once two rows are in the CSV...
+            if csv.exists() and len(csv.read_text(encoding="utf-8").splitlines()) >= 3:
+                break
+            time.sleep(0.01)
+        else:
+            pytest.fail("the run wrote no rows")
+        time.sleep(1.0)  # ...and the recorder has flushed them (it flushes every 0.5 s)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    old = read(first)
+    assert not old.finished and old.status.state is RunState.unfinished
+    done_first = [int(r.values["condition"]) for r in old.results]
+    assert 2 <= len(done_first) < 5
+    second = tmp_path / "second.mcap"
+    res = run_sequence(seq, "sim", out=second, resume=first)
+    assert res.outcome.status.state is RunState.completed
+    done_second = [int(r.values["condition"]) for r in read(second).results]
+    assert sorted(done_first + done_second) == [0, 1, 2, 3, 4]
+    assert not set(done_first) & set(done_second)
+    assert str(first) in read(second).metadata.extra["resumed_from"]
+    with pytest.raises(RunInputError, match="completed"):
+        run_sequence(seq, "sim", out=tmp_path / "third.mcap", resume=second)
+    seq.write_text(FIVE.replace("45.0]", "50.0]"), encoding="utf-8")
+    with pytest.raises(RunInputError, match="sequence has changed"):
+        run_sequence(seq, "sim", out=tmp_path / "fourth.mcap", resume=first)
+
+
+def test_cli_run_prints_the_table_and_where_it_wrote(tmp_path: Path) -> None:
+    seq = tmp_path / "five.toml"
+    seq.write_text(FIVE, encoding="utf-8")
+    out = tmp_path / "r.mcap"
+    res = runner.invoke(app, ["run", str(seq), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "completed: 5 of 5 engagements, 5 passed" in res.stdout
+    assert f"recording: {out}" in res.stdout
+    assert "safe state: entered" in res.stdout
+    assert out.exists() and out.with_suffix(".csv").exists()
+
+
+def test_cli_run_dry_run_checks_limits_and_estimates_the_duration(tmp_path: Path) -> None:
+    seq = tmp_path / "five.toml"
+    seq.write_text(FIVE, encoding="utf-8")
+    res = runner.invoke(app, ["run", str(seq), "--dry-run"])
+    assert res.exit_code == 0, res.output
+    assert "shaft_torque_nm" in res.stdout and "margin to trip" in res.stdout
+    assert "expect about" in res.stdout
+    assert "recording:" not in res.stdout
+
+
+def test_cli_run_bad_input_exits_2(tmp_path: Path) -> None:
+    res = runner.invoke(app, ["run", str(tmp_path / "missing.toml")])
+    assert res.exit_code == 2
+    assert "cannot read the sequence file" in res.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text(FIVE.replace("[25.0,", "[-25.0,"), encoding="utf-8")
+    res = runner.invoke(app, ["run", str(bad)])
+    assert res.exit_code == 2
+    assert "bad.toml" in res.output and "sweep.0: dspeed_rpm" in res.output
+
+
+def test_cli_run_help_documents_the_exit_codes() -> None:
+    res = runner.invoke(app, ["run", "--help"])
+    assert res.exit_code == 0
+    assert "Exit codes" in res.stdout
+    assert json.dumps  # the module imports stay used
