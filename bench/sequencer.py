@@ -162,6 +162,7 @@ class Sequencer:
         self.done: list[int] = []
         self.t_ns = self.clock.now_ns()
         self._run_t0 = self.t_ns
+        self._torque_last_ns = self.t_ns
         self._step_t0 = self.t_ns
         self._since: int | None = None
         self._detector: EngagementDetector | None = None
@@ -374,9 +375,10 @@ class Sequencer:
         if self.torque_nm.size:
             # fmax ignores the NaN of out-of-range samples (flagged by the sensor's health).
             self._check("shaft_torque_nm", float(np.fmax.reduce(np.abs(self.torque_nm))))
-        health = self.rig.torque_sensor.health()
-        last = health.last_t_ns
-        stale_s = (self.t_ns - (last if last is not None else self._run_t0)) / NS
+        # Staleness from the samples themselves (cheaper than a health record each tick).
+        if self.torque_t.size:
+            self._torque_last_ns = int(self.torque_t[-1])
+        stale_s = (self.t_ns - self._torque_last_ns) / NS
         self._check("telemetry_stale_s", max(stale_s, 0.0), stale=True)
         if self.step is Step.DETECT and self._detector is not None:
             det = self._detector

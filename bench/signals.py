@@ -28,9 +28,8 @@ class ChannelBuffer:
         self._units = {n: u for n, u, _ in scalars}
         self._plant = {n: p for n, _, p in scalars}
         self._n = flush_ticks
-        self._t = np.zeros(flush_ticks, dtype=np.int64)
-        self._v = np.zeros((len(scalars), flush_ticks))
-        self._i = 0
+        self._t: list[int] = []
+        self._v: list[list[float]] = []  # one row per tick: appending is cheaper than arrays
         self._blocks: dict[str, tuple[str, list[np.ndarray], list[np.ndarray]]] = {
             n: (u, [], []) for n, u in blocks
         }
@@ -43,11 +42,9 @@ class ChannelBuffer:
 
     def add(self, t_ns: int, values: Sequence[float]) -> None:
         """One tick of every scalar channel, in ``names`` order."""
-        i = self._i
-        self._t[i] = t_ns
-        self._v[:, i] = values
-        self._i = i + 1
-        if self._i == self._n:
+        self._t.append(t_ns)
+        self._v.append(values)  # type: ignore[arg-type]
+        if len(self._t) == self._n:
             self.flush()
 
     def add_block(self, name: str, t_ns: np.ndarray, values: np.ndarray) -> None:
@@ -59,16 +56,14 @@ class ChannelBuffer:
 
     def flush(self) -> None:
         """Send what has been gathered, one SignalBlock per channel."""
-        k = self._i
-        if k:
-            t = self._t[:k].copy()
+        if self._t:
+            t = np.array(self._t, dtype=np.int64)
+            cols = np.array(self._v, dtype=np.float64).T
             for j, name in enumerate(self._names):
-                self._emit(
-                    SignalBlock(
-                        name, self._units[name], t, self._v[j, :k].copy(), self._plant[name]
-                    )
-                )
-            self._i = 0
+                values = cols[j].copy()
+                self._emit(SignalBlock(name, self._units[name], t, values, self._plant[name]))
+            self._t = []
+            self._v = []
         for name, (unit, ts, vs) in self._blocks.items():
             if ts:
                 self._emit(SignalBlock(name, unit, np.concatenate(ts), np.concatenate(vs)))

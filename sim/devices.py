@@ -29,6 +29,7 @@ from drivers.base import (
     TorqueSensor,
     ValveState,
 )
+from sim import layout as L
 from sim.simulate import Plant, PlantOutputs
 
 RPM = 30.0 / math.pi  # rad/s -> rpm
@@ -62,6 +63,13 @@ class SimHardware:
             raise ValueError(f"tick_s = {tick_s!r}: must be a positive number of seconds")
         self.plant = plant
         self.tick_s = float(tick_s)
+        dt = plant.params.numerics.dt_s
+        self._steps = round(tick_s / dt)
+        if self._steps < 1 or abs(self._steps * dt - tick_s) > 1e-9 * tick_s:
+            raise ValueError(
+                f"tick_s = {tick_s!r}: must be a whole number of integrator steps ({dt:g} s)"
+            )
+        self._rec = np.zeros((0, L.NCH))
         self.tick_ns = round(tick_s * 1e9)
         self.seed = seed
         self._seeds = np.random.SeedSequence(seed)
@@ -105,7 +113,9 @@ class SimHardware:
             t = self.t_ns
             for fn in self._before:
                 fn(t)
-            self.out = self.plant.step(self.tick_s)
+            # Plant.step without its per-call check of dt (checked once, in __init__).
+            self.plant.advance(self._steps, self._rec, 0)
+            self.out = self.plant.outputs()
             self.ticks += 1
             self._record()
             t = self.t_ns

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from bench import rig as rigmod
-from drivers.base import ValveState
+from drivers.base import Block, ValveState
 from drivers.errors import DriveFault
 from sim.devices import SimEncoder, SimMotorSpeedController, SimPneumaticValve, SimTorqueSensor
 
@@ -69,6 +70,21 @@ def test_torque_blocks_at_10_khz_through_calibration(rig: rigmod.Rig) -> None:
     rig.torque_sensor.read()
     run(rig, 0.01)
     b = rig.torque_sensor.read()
+    # Over a pseudo-terminal the last frames may still be in flight: a real DAQ read
+    # returns what has arrived. Wait (bounded, in wall time) for the rest of them.
+    deadline = time.monotonic() + 2.0
+    while len(b) < 100 and time.monotonic() < deadline:
+        time.sleep(0.005)
+        rig.service()
+        more = rig.torque_sensor.read()
+        if len(more):
+            b = type(b)(
+                Block(np.concatenate([b.t_ns, more.t_ns]),
+                      np.concatenate([b.voltage.values, more.voltage.values])),
+                np.concatenate([b.torque_nm, more.torque_nm]),
+                np.concatenate([b.in_range, more.in_range]),
+                b.calibration_id,
+            )  # fmt: skip
     assert len(b) == 100
     assert np.all(np.diff(b.t_ns) == 100_000)
     assert rig.hardware is not None
