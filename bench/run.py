@@ -152,7 +152,7 @@ def run_sequence(
     sequence: str | Path | None = None,
     rig: str | Path = "sim",
     *,
-    out: Path | None = None,
+    out: str | Path | None = None,
     record: bool = True,
     resume: Path | None = None,
     realtime: bool = False,
@@ -181,7 +181,7 @@ def run_sequence(
         cfg = cfg.model_copy(update={"rig": cfg.rig.model_copy(update={"pace": True})})
     path: Path | None = None
     if record:
-        path = out if out is not None else default_path(seq)
+        path = Path(out) if out is not None else default_path(seq)
         if path.suffix != ".mcap":
             raise RunInputError(f"--out {path}: a recording ends in .mcap")
         path.parent.mkdir(parents=True, exist_ok=True)
