@@ -6,30 +6,42 @@ import datetime as dt
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
+import numpy.typing as npt
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from bench import rig as rigs
 from bench.cli import _fail, console
 from calibration import (
     DEFAULT_MAX_AGE_DAYS,
     CalibrationFile,
     CalibrationFileError,
     CalPoint,
+    ConsoleOperator,
     FitResult,
+    Load,
+    Operator,
     PointDefaults,
     PointsError,
+    ScriptedOperator,
+    SettleResult,
+    Step,
     age_warning,
     example_points_path,
     fit_points,
     from_fit,
     load_calibration,
     read_points_csv,
+    run_procedure,
 )
 from calibration.file import fit_summary
+from calibration.live import loading_unloading, loads_from
 from calibration.points import write_points_csv
 from calibration.settle import (
     DEFAULT_STD_THRESHOLD_V,
@@ -38,6 +50,7 @@ from calibration.settle import (
     read_samples_csv,
     settle_points,
 )
+from sim.devices import SimDeadWeightFixture, SimTorqueSensor
 
 calibrate_app = typer.Typer(
     help="Calibrate the telemetry torque sensor from dead-weight steps (thesis ch. 7.2.1).",
@@ -48,6 +61,19 @@ MaxAge = Annotated[
     float,
     typer.Option("--max-age-days", help="Warn when the calibration is older than this (days)."),
 ]
+
+Order = Annotated[int, typer.Option("--order", help="Polynomial order (1 = straight line).")]
+NoWrite = Annotated[
+    bool, typer.Option("--no-write", help="Report only; write no calibration file.")
+]
+SensorId = Annotated[str, typer.Option("--sensor-id", help="Sensor identifier.")]
+UMass = Annotated[
+    float, typer.Option("--u-mass-kg", help="Standard uncertainty of each mass (kg).")
+]
+UBarLength = Annotated[
+    float, typer.Option("--u-bar-length-m", help="Standard uncertainty of L (m).")
+]
+AsJson = Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")]
 
 
 def register(app: typer.Typer) -> None:
@@ -64,19 +90,13 @@ def fit_cmd(
     example: Annotated[
         bool, typer.Option("--example", help="Fit the shipped thesis Table 7.1 points.")
     ] = False,
-    order: Annotated[
-        int, typer.Option("--order", help="Polynomial order (1 = straight line).")
-    ] = 1,
+    order: Order = 1,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Calibration file to write [default: ./<points>.cal.json]."),
     ] = None,
-    no_write: Annotated[
-        bool, typer.Option("--no-write", help="Report only; write no calibration file.")
-    ] = False,
-    sensor_id: Annotated[str, typer.Option("--sensor-id", help="Sensor identifier.")] = (
-        "torque-sensor"
-    ),
+    no_write: NoWrite = False,
+    sensor_id: SensorId = "torque-sensor",
     operator: Annotated[
         str | None, typer.Option("--operator", help="Who calibrated [default: $USER].")
     ] = None,
@@ -91,19 +111,15 @@ def fit_cmd(
     bar_angle_deg: Annotated[
         float, typer.Option("--bar-angle-deg", help="Bar angle where the file has none (deg).")
     ] = 0.0,
-    u_mass_kg: Annotated[
-        float, typer.Option("--u-mass-kg", help="Standard uncertainty of each mass (kg).")
-    ] = 0.0,
-    u_bar_length_m: Annotated[
-        float, typer.Option("--u-bar-length-m", help="Standard uncertainty of L (m).")
-    ] = 0.0,
+    u_mass_kg: UMass = 0.0,
+    u_bar_length_m: UBarLength = 0.0,
     u_bar_angle_deg: Annotated[
         float, typer.Option("--u-bar-angle-deg", help="Standard uncertainty of the angle (deg).")
     ] = 0.0,
     u_g_mps2: Annotated[
         float, typer.Option("--u-g", help="Standard uncertainty of g (m/s2).")
     ] = 0.0,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")] = False,
+    as_json: AsJson = False,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Draw the fit and its residuals (PNG).")
     ] = None,
@@ -121,8 +137,7 @@ def fit_cmd(
     target = None if no_write else (out or Path(f"{src.stem}.cal.json"))
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
-    if target is not None and target.suffix.lower() != ".json":
-        _fail(f"--out {target}: calibration files are JSON; the extension must be .json")
+    _check_out(target)
     for opt, path in (("--out", target), ("--plot", plot)):
         if path is not None and not path.resolve().parent.is_dir():
             _fail(f"{opt} {path}: the folder {path.resolve().parent} does not exist")
@@ -235,6 +250,25 @@ def settle_cmd(
     except PointsError as exc:
         _fail(str(exc))
         return
+    Console().print(_steps_table(steps, res, window_s, threshold_v))
+    if not res.points:
+        _fail(f"{samples_csv}: no step settled; nothing written")
+    try:
+        write_points_csv(
+            res.points,
+            out,
+            comment=f"settled from {samples_csv} and {marks_csv} ({window_s:g} s window, "
+            f"{threshold_v:g} V threshold)\nbar, g and uncertainties: calibrate fit options",
+            with_reference=False,
+        )
+    except OSError as exc:
+        _fail(f"cannot write {exc.filename}: {exc.strerror}")
+    console.print(f"{len(res.points)} points written to {out}, {len(res.rejected)} steps rejected")
+
+
+def _steps_table(
+    steps: list[Step], res: SettleResult, window_s: float, threshold_v: float
+) -> Table:
     table = Table(title=f"steps ({window_s:g} s window, {threshold_v * 1e3:g} mV threshold)")
     for col in ("step", "t [s]", "load", "series", "V", "std [mV]", "settled after", "status"):
         table.add_column(col, justify="right")
@@ -261,20 +295,246 @@ def settle_cmd(
             f"{after:.2f} s",
             "ok",
         )
-    Console().print(table)
-    if not res.points:
-        _fail(f"{samples_csv}: no step settled; nothing written")
+    return table
+
+
+# --- calibrate live ---------------------------------------------------------------------
+
+# Twice the simulated sensor's assumed 2 mV rms noise: a settled 1 s window of pure noise
+# has a std within about 1 % of the noise, so the settle module's 2 mV default would never
+# call a step on the sim rig settled. About 0.1 Nm at 25 Nm/V.
+LIVE_THRESHOLD_V = 0.004
+TABLE_7_1_MASSES = "0,1,2,3,4,5,6.1"
+
+
+class _RigVoltage:
+    """The torque sensor's raw voltage through its driver, one bench tick per read."""
+
+    def __init__(self, rig: rigs.Rig) -> None:
+        self._rig = rig
+        self._t_ns = rig.clock.now_ns()
+
+    def read_voltage(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        clock = self._rig.clock
+        self._t_ns += clock.tick_ns
+        clock.wait_until(self._t_ns)  # on a simulated rig: steps the plant
+        self._rig.service()
+        blk = self._rig.torque_sensor.read().voltage
+        return blk.t_ns.astype(np.float64) * 1e-9, blk.values
+
+
+@dataclass
+class _Hanger:
+    """The operator's loads, also hung on the simulated fixture when the rig has one."""
+
+    operator: Operator
+    fixture: SimDeadWeightFixture | None
+    bar_m: float
+    angle_rad: float
+    g_mps2: float
+
+    def next_load(self) -> Load | None:
+        load = self.operator.next_load()
+        if load is not None and self.fixture is not None and load.mass_kg is not None:
+            self.fixture.load(load.mass_kg, self.bar_m, self.angle_rad, self.g_mps2)
+        return load
+
+
+def _parse_masses(text: str) -> list[float]:
+    masses = []
+    for i, word in enumerate(text.split(",")):
+        try:
+            m = float(word)
+        except ValueError:
+            _fail(f"--masses: item {i + 1} {word.strip()!r} is not a mass in kg")
+            raise
+        if not (math.isfinite(m) and m >= 0):
+            _fail(f"--masses: item {i + 1} = {word.strip()}: a mass must be finite and >= 0")
+        masses.append(m)
+    return masses
+
+
+@calibrate_app.command("live")
+def live_cmd(
+    rig: Annotated[
+        str,
+        typer.Option(
+            "--rig", help="Rig file (TOML, docs/rig-files.md) or a shipped rig (sim, emulated)."
+        ),
+    ] = "sim",
+    masses: Annotated[
+        str, typer.Option("--masses", help="Masses to hang, in kg, comma separated (loading).")
+    ] = TABLE_7_1_MASSES,
+    unload: Annotated[
+        bool,
+        typer.Option(
+            "--unload", help="Then take them off again (unloading series, second zero point)."
+        ),
+    ] = False,
+    script: Annotated[
+        Path | None,
+        typer.Option(
+            "--script",
+            help="File of masses, one per line, optionally 'unloading' (instead of --masses).",
+        ),
+    ] = None,
+    bar_m: Annotated[float, typer.Option("--bar-m", help="Bar length L (m).")] = 0.79,
+    bar_angle_deg: Annotated[
+        float, typer.Option("--bar-angle-deg", help="Bar angle from level under load (deg).")
+    ] = 0.0,
+    g_mps2: Annotated[float, typer.Option("--g", help="Local g (m/s2).")] = 9.8,
+    u_mass_kg: UMass = 0.0,
+    u_bar_length_m: UBarLength = 0.0,
+    operator_kind: Annotated[
+        str | None,
+        typer.Option(
+            "--operator",
+            help="scripted (the rig hangs the masses: simulated rigs) or console (prompts) "
+            "[default: scripted on a simulated torque sensor, console on hardware].",
+            show_default=False,
+        ),
+    ] = None,
+    order: Order = 1,
+    window_s: Annotated[
+        float, typer.Option("--window-s", help="Settle window (s).")
+    ] = DEFAULT_WINDOW_S,
+    threshold_v: Annotated[
+        float,
+        typer.Option(
+            "--threshold-v", help="Largest std of a settled window (V); above the sensor noise."
+        ),
+    ] = LIVE_THRESHOLD_V,
+    max_wait_s: Annotated[
+        float, typer.Option("--max-wait-s", help="Give up on a step that has not settled (s).")
+    ] = 30.0,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Calibration file to write [default: ./<sensor-id>-<date>-<time>.cal.json].",
+            show_default=False,
+        ),
+    ] = None,
+    no_write: NoWrite = False,
+    sensor_id: SensorId = "torque-sensor",
+    operator_name: Annotated[
+        str | None, typer.Option("--operator-name", help="Who calibrated [default: $USER].")
+    ] = None,
+    as_json: AsJson = False,
+) -> None:
+    """Run the dead-weight procedure on the rig's torque sensor, fit, write the file.
+
+    Each step: the operator hangs the next mass (console: a prompt, Enter when it is on;
+    scripted on a simulated rig: the simulated dead-weight fixture hangs it), the raw
+    voltage is read through the driver until it has settled for two windows, and the
+    step's last window is the point. Then the fit, its report and the calibration file, as
+    `calibrate fit`. The motor is left as it is: clamp the output shaft and keep the drive
+    disabled on a real rig.
+    """
+    if operator_kind not in (None, "scripted", "console"):
+        _fail(f"--operator {operator_kind}: expected scripted or console")
+    if not (math.isfinite(bar_m) and bar_m > 0):
+        _fail(f"--bar-m {bar_m:g}: must be > 0")
+    if not abs(bar_angle_deg) < 90:
+        _fail(f"--bar-angle-deg {bar_angle_deg:g}: must be within (-90, 90)")
+    if not (window_s > 0 and threshold_v > 0 and max_wait_s > window_s):
+        _fail("--window-s and --threshold-v must be > 0, --max-wait-s longer than the window")
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    target = None if no_write else (out or Path(f"{sensor_id}-{stamp}.cal.json"))
+    _check_out(target)
     try:
-        write_points_csv(
-            res.points,
-            out,
-            comment=f"settled from {samples_csv} and {marks_csv} ({window_s:g} s window, "
-            f"{threshold_v:g} V threshold)\nbar, g and uncertainties: calibrate fit options",
-            with_reference=False,
+        if script is not None:
+            loads = ScriptedOperator.from_file(script).loads
+        else:
+            up = _parse_masses(masses)
+            loads = loading_unloading(up) if unload else loads_from(up)
+        defaults = PointDefaults(
+            bar_length_m=bar_m,
+            bar_angle_deg=bar_angle_deg,
+            g_mps2=g_mps2,
+            u_mass_kg=u_mass_kg,
+            u_bar_length_m=u_bar_length_m,
         )
-    except OSError as exc:
-        _fail(f"cannot write {exc.filename}: {exc.strerror}")
-    console.print(f"{len(res.points)} points written to {out}, {len(res.rejected)} steps rejected")
+    except PointsError as exc:
+        _fail(str(exc))
+        return
+    try:
+        the_rig = rigs.load(rig)
+    except rigs.RigFileError as exc:
+        _fail(str(exc))
+        return
+    try:
+        sim_sensor = the_rig.sim_devices.get("torque_sensor")
+        simulated = isinstance(sim_sensor, SimTorqueSensor)
+        kind = operator_kind or ("scripted" if simulated else "console")
+        if kind == "scripted" and not simulated:
+            _fail(
+                f"--operator scripted: {the_rig.source} has a real torque sensor and nobody to "
+                "hang the masses; use --operator console"
+            )
+        fixture = (
+            SimDeadWeightFixture(sim_sensor) if isinstance(sim_sensor, SimTorqueSensor) else None
+        )
+        base: Operator = ScriptedOperator(loads) if kind == "scripted" else ConsoleOperator(loads)
+        hanger = _Hanger(base, fixture, bar_m, math.radians(bar_angle_deg), g_mps2)
+        console.print(
+            f"calibrate live on {the_rig.source}: {len(loads)} steps, bar {bar_m:g} m at "
+            f"{bar_angle_deg:g} deg, g {g_mps2:g}, {kind} operator"
+            + (", simulated dead-weight fixture mounted" if fixture is not None else "")
+        )
+        res, _t, _v, steps = run_procedure(
+            _RigVoltage(the_rig),
+            hanger,
+            window_s=window_s,
+            std_threshold_v=threshold_v,
+            max_wait_s=max_wait_s,
+            defaults=defaults,
+        )
+        if fixture is not None:
+            fixture.dismount()
+    finally:
+        the_rig.close()
+    if not as_json:
+        Console().print(_steps_table(steps, res, window_s, threshold_v))
+    points = list(res.points)
+    source = f"calibrate live on {the_rig.source} ({len(points)} of {len(steps)} steps settled)"
+    try:
+        result = fit_points(points, order, source="live points")
+    except PointsError as exc:
+        _fail(f"{exc}; nothing written")
+        return
+    cal = from_fit(
+        result,
+        points,
+        sensor_id=sensor_id,
+        operator=operator_name or os.environ.get("USER", "unknown"),
+        source=source,
+    )
+    if as_json:
+        report = _json_report(cal, result, target)
+        report["rejected_steps"] = [
+            {"index": r.index, "mass_kg": r.step.mass_kg, "reason": r.reason} for r in res.rejected
+        ]
+        typer.echo(json.dumps(report, indent=2))
+    else:
+        _print_fit(cal, result, points, target)
+    if res.rejected:
+        console.print(f"[bold yellow]warning:[/] {len(res.rejected)} steps did not settle")
+    if target is not None:
+        try:
+            cal.save(target)
+        except OSError as exc:
+            _fail(f"cannot write {exc.filename}: {exc.strerror}")
+        console.print(f"calibration {cal.id} written to {target}")
+
+
+def _check_out(target: Path | None) -> None:
+    if target is None:
+        return
+    if target.suffix.lower() != ".json":
+        _fail(f"--out {target}: calibration files are JSON; the extension must be .json")
+    if not target.resolve().parent.is_dir():
+        _fail(f"--out {target}: the folder {target.resolve().parent} does not exist")
 
 
 def _load(path: Path) -> CalibrationFile:
@@ -398,12 +658,15 @@ def _print_fit(
     out.print(_header_table(cal, target))
     out.print(_summary_table(cal.summary, fit.order))
     table = Table(title="points and residuals")
-    for col in ("line", "series", "kg", "T [Nm]", "u(T)", "V", "fit [Nm]", "resid."):
+    for col in ("line/step", "series", "kg", "T [Nm]", "u(T)", "V", "fit [Nm]", "resid."):
         table.add_column(col, justify="right")
     fitted = fit.torque_nm(list(fit.voltages_v))
     for p, t_fit, res, u_t in zip(points, fitted, fit.residuals_nm, fit.u_torques_nm, strict=True):
+        # A CSV row's origin ends with its line number; a live point's is "step N at T s".
+        words = p.origin.split()
+        label = words[1] if len(words) > 1 and words[0] == "step" else words[-1] if words else ""
         table.add_row(
-            p.origin.rsplit(" ", 1)[-1],
+            label,
             p.series,
             "-" if p.mass_kg is None else f"{p.mass_kg:g}",
             f"{p.torque_nm:.4f}",

@@ -29,6 +29,13 @@ from pydantic import (
 )
 
 from bench.clock import Clock, VirtualClock, WallClock
+from calibration.file import (
+    DEFAULT_MAX_AGE_DAYS,
+    CalibrationFile,
+    CalibrationFileError,
+    age_warning,
+    load_calibration,
+)
 from calibration.transfer import Calibration, LinearCalibration
 from drivers.base import Encoder, MotorSpeedController, PneumaticValve, TorqueSensor
 from drivers.cia402 import Cia402Motor
@@ -82,10 +89,38 @@ class PlantSection(_M):
     motor_rpm: Annotated[float, Field(ge=-MAX_SPEED_RPM, le=MAX_SPEED_RPM)] = 1500.0
 
 
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+_STAND_IN = LinearCalibration()  # Table 7.1 read as a line: the stand-in and the sim's truth
+
+
 class CalibrationSection(_M):
-    gain_nm_per_v: float = 25.2
-    zero_v: float = 2.005
-    range_v: tuple[float, float] = (0.0, 10.0)
+    file: str | None = None  # calibration file (calibrate fit/live), relative to the rig file
+    # The linear stand-in the driver applies when no file is given.
+    gain_nm_per_v: Finite = _STAND_IN.gain_nm_per_v
+    zero_v: Finite = _STAND_IN.zero_v
+    range_v: tuple[Finite, Finite] = _STAND_IN.range_v
+    max_age_days: Annotated[float, Field(gt=0, allow_inf_nan=False)] = DEFAULT_MAX_AGE_DAYS
+    # What the simulated gauge and telemetry really do (sim and emulated torque sensors
+    # only), apart from what the driver applies, so a calibration has something to find.
+    sim_true_gain_nm_per_v: Finite = _STAND_IN.gain_nm_per_v
+    sim_true_zero_v: Finite = _STAND_IN.zero_v
+
+    @field_validator("gain_nm_per_v", "sim_true_gain_nm_per_v")
+    @classmethod
+    def _nonzero(cls, v: float) -> float:
+        if v == 0.0:
+            raise ValueError("must be a non-zero number of Nm/V")
+        return v
+
+    @model_validator(mode="after")
+    def _file_or_line(self) -> CalibrationSection:
+        both = sorted({"gain_nm_per_v", "zero_v", "range_v"} & self.model_fields_set)
+        if self.file is not None and both:
+            raise ValueError(
+                f"file and {', '.join(both)}: give a calibration file or the linear "
+                "stand-in's numbers, not both (the file has its own curve and range)"
+            )
+        return self
 
 
 class IoUnitSection(_M):
@@ -203,6 +238,13 @@ class Rig:
     _closers: list[Callable[[], None]] = field(default_factory=list)
     _services: list[Callable[[], None]] = field(default_factory=list)
 
+    def calibration_warning(self) -> str | None:
+        """Return the age warning of the torque sensor's calibration file, if it is too old."""
+        cal = self.torque_sensor.calibration
+        if isinstance(cal, CalibrationFile):
+            return age_warning(cal, self.config.calibration.max_age_days)
+        return None
+
     def service(self) -> None:
         """Keep the links alive (I/O-unit heartbeat, CAN input); call once per tick."""
         if self.io_unit is not None:
@@ -236,6 +278,7 @@ class _Ctx:
     closers: list[Callable[[], None]]
     hw: SimHardware | None = None
     cal: Calibration | None = None
+    sim_true: Calibration | None = None  # the simulated sensor's hidden transfer
     sim_dev: dict[str, Any] = field(default_factory=dict)
     emulator: IoUnitEmulator | None = None
     unit: IoUnit | None = None
@@ -273,6 +316,7 @@ def _sim_devices(ctx: _Ctx) -> dict[str, Any]:
             "torque_sensor": SimTorqueSensor(
                 hw,
                 ctx.cal,
+                true_transfer=ctx.sim_true,
                 sample_rate_hz=cfg.torque_sensor.sample_rate_hz,
                 noise_v=cfg.torque_sensor.noise_v,
                 stale_after_s=cfg.torque_sensor.stale_after_s,
@@ -465,11 +509,7 @@ def build(cfg: RigConfig, source: str = "<config>", base: Path | None = None) ->
     """Compose the devices a validated config names."""
     closers: list[Callable[[], None]] = []
     ctx = _Ctx(cfg, base or Path.cwd(), closers)
-    c = cfg.calibration
-    try:
-        ctx.cal = LinearCalibration(c.gain_nm_per_v, c.zero_v, c.range_v)
-    except ValueError as e:
-        raise RigFileError(f"{source}: calibration: {e}") from e
+    ctx.cal, ctx.sim_true = _calibrations(cfg.calibration, source, ctx.base)
     hw_only = cfg.motor.backend == "hardware"
     clock: Clock
     if hw_only:
@@ -502,6 +542,23 @@ def build(cfg: RigConfig, source: str = "<config>", base: Path | None = None) ->
         sim_devices=ctx.sim_dev,
         **devices,
     )
+
+
+def _calibrations(
+    c: CalibrationSection, source: str, base: Path
+) -> tuple[Calibration, Calibration]:
+    """The calibration the driver applies and the simulated sensor's true transfer."""
+    # The validators have checked the numbers; the range means nothing to the truth.
+    true = LinearCalibration(c.sim_true_gain_nm_per_v, c.sim_true_zero_v)
+    if c.file is None:
+        try:
+            return LinearCalibration(c.gain_nm_per_v, c.zero_v, c.range_v), true
+        except ValueError as e:
+            raise RigFileError(f"{source}: calibration: {e}") from e
+    try:
+        return load_calibration(base / c.file), true
+    except CalibrationFileError as e:
+        raise RigFileError(f"{source}: calibration.file: {e}") from None
 
 
 def _make_hardware(cfg: RigConfig, source: str, base: Path) -> SimHardware:

@@ -10,7 +10,14 @@ from calibration.file import (
     parse_calibration,
 )
 from calibration.fit import FitResult, fit_points
-from calibration.live import Load, Operator, ScriptedOperator, VoltageSource, run_procedure
+from calibration.live import (
+    ConsoleOperator,
+    Load,
+    Operator,
+    ScriptedOperator,
+    VoltageSource,
+    run_procedure,
+)
 from calibration.points import (
     CalPoint,
     PointDefaults,
@@ -33,6 +40,7 @@ __all__ = [
     "CalibrationFile",
     "CalibrationFileError",
     "CheckedTorque",
+    "ConsoleOperator",
     "FitResult",
     "LinearCalibration",
     "Load",

@@ -10,7 +10,7 @@ offline run of the same samples give the same points.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -100,6 +100,39 @@ class ScriptedOperator:
         if not loads:
             raise PointsError(f"{path}: no masses")
         return cls(loads)
+
+
+@dataclass
+class ConsoleOperator:
+    """An operator at the rig: prompt for each load, wait for Enter ("q" stops early).
+
+    ``ask`` shows a prompt and returns the answer (``input`` by default); the loads come
+    from a list, as for ``ScriptedOperator``, so the prompts say exactly what to hang.
+    """
+
+    loads: list[Load]
+    ask: Callable[[str], str] = input
+    _i: int = field(default=0, repr=False)
+
+    def next_load(self) -> Load | None:
+        """Prompt for the next load; return it once the operator confirms it is on."""
+        if self._i >= len(self.loads):
+            return None
+        load = self.loads[self._i]
+        what = (
+            f"hang {load.mass_kg:g} kg"
+            if load.mass_kg is not None
+            else f"apply {load.known_torque_nm:g} Nm"
+        )
+        step = f"step {self._i + 1}/{len(self.loads)} ({load.series})"
+        try:
+            answer = self.ask(f"{step}: {what}, press Enter (q to stop) ")
+        except EOFError:
+            return None
+        if answer.strip().lower() in ("q", "quit"):
+            return None
+        self._i += 1
+        return load
 
 
 def run_procedure(
@@ -193,3 +226,13 @@ def _collect(
 def loads_from(masses: Iterable[float], series: Series = "loading") -> list[Load]:
     """Return loads for a list of masses (kg) in one series."""
     return [Load(mass_kg=float(m), series=series) for m in masses]
+
+
+def loading_unloading(masses: Iterable[float]) -> list[Load]:
+    """Return the masses as a loading series, then back down (largest not repeated) to zero.
+
+    The unloading series ends with a second zero point (zero return) when the masses start
+    with one.
+    """
+    up = [float(m) for m in masses]
+    return loads_from(up) + loads_from(up[::-1][1:], "unloading")

@@ -336,11 +336,15 @@ class SimEncoder(Encoder):
 
 
 class SimTorqueSensor(TorqueSensor):
-    """Telemetry voltage from the Plant's sensor-shaft torque through the inverse calibration.
+    """Telemetry voltage from the Plant's sensor-shaft torque through the sensor's true transfer.
 
     10 kHz samples (by default), interpolated linearly within each tick, plus Gaussian
-    noise. inject_dropout(duration_s) drops the samples of a stretch of time, as a
-    telemetry link that loses its carrier.
+    noise. ``true_transfer`` is what the simulated strain gauge and telemetry really do
+    (default: the calibration the driver applies, a perfectly calibrated sensor); give it
+    apart from ``calibration`` to hide a gain and offset that a calibration must find.
+    inject_dropout(duration_s) drops the samples of a stretch of time, as a telemetry link
+    that loses its carrier. While a SimDeadWeightFixture is mounted the sensor samples the
+    fixture's torque instead of the Plant's.
     """
 
     def __init__(
@@ -353,6 +357,7 @@ class SimTorqueSensor(TorqueSensor):
         noise_v: float = TELEMETRY_NOISE_V,
         stale_after_s: float = 0.01,
         offset_v: float = 0.0,
+        true_transfer: Calibration | None = None,
     ) -> None:
         super().__init__(
             name, calibration, hw.now_ns, sample_rate_hz=sample_rate_hz, stale_after_s=stale_after_s
@@ -371,7 +376,8 @@ class SimTorqueSensor(TorqueSensor):
         self._rng = hw.rng()
         self._pool = np.zeros(0)
         self._pool_i = 0
-        self._true_cal = calibration  # what the simulated sensor really does
+        self._true_cal = true_transfer or calibration  # what the simulated sensor really does
+        self._fixture: SimDeadWeightFixture | None = None
         self._next_tick = hw.ticks + 1
         self._dropouts: list[tuple[int, int]] = []
         self.offset_v = offset_v  # a zero drift, for tests of out-of-range flags
@@ -390,17 +396,36 @@ class SimTorqueSensor(TorqueSensor):
         t0 = self._hw.t_ns
         self._dropouts.append((t0, t0 + round(duration_s * 1e9)))
 
+    @property
+    def true_transfer(self) -> Calibration:
+        """What the simulated gauge and telemetry really do (hidden from the driver)."""
+        return self._true_cal
+
+    def mount(self, fixture: SimDeadWeightFixture | None) -> None:
+        """Sample the fixture's shaft torque from now on (None: the Plant's again)."""
+        self._fixture = fixture
+
+    def _shaft_torque(self, rows: slice) -> np.ndarray:
+        fx = self._fixture
+        if fx is None:
+            return self._hw.hist_torque[rows]
+        return fx.torque_at(self._hw.hist_t[rows])
+
     def sample_voltage(self) -> Block:
         """The receiver output since the last call (what an ADC would see)."""
         hw = self._hw
         rows = hw.history(self._next_tick)
         self._next_tick = hw.ticks + 1
-        cur = hw.hist_torque[rows]
+        cur = self._shaft_torque(rows)
         n = cur.shape[0]
         if n == 0:
             return Block.empty()
         r0 = rows.start - 1
-        prev = hw.hist_torque[r0 : r0 + n] if r0 >= 0 else np.concatenate(([cur[0]], cur[:-1]))
+        prev = (
+            self._shaft_torque(slice(r0, r0 + n))
+            if r0 >= 0
+            else np.concatenate(([cur[0]], cur[:-1]))
+        )
         if n == 1:  # the every-tick case, with fewer array operations
             p0 = float(prev[0])
             torque = p0 + (float(cur[0]) - p0) * self._frac
@@ -423,3 +448,100 @@ class SimTorqueSensor(TorqueSensor):
 
     def _read_voltage(self) -> Block:
         return self.sample_voltage()
+
+
+# Assumed (the thesis states none): a hung mass and the bar ring after each change of load
+# at about 2 Hz, decaying with 0.25 s; enough to exercise the settle detection.
+FIXTURE_RING_HZ = 2.0
+FIXTURE_RING_TAU_S = 0.25
+STANDARD_BAR_M = 0.79  # the thesis's calibration bar (ch. 7.2.1)
+THESIS_G_MPS2 = 9.8
+
+
+class SimDeadWeightFixture:
+    """The dead-weight calibration fixture on the simulated rig (thesis ch. 7.2.1).
+
+    The output shaft is clamped and a bar of length L is fixed to the sensor shaft; a mass
+    m hung at its end, the bar at angle theta from level, puts T = m g L cos(theta) on the
+    shaft. The empty bar and hanger are the zero point (tared), so with nothing hung T = 0.
+
+    The Plant has neither a clamp on the output shaft nor a static load input on the sensor
+    shaft, and the fixture exists only while the rig is being calibrated; rather than give
+    the physics kernel inputs for it, the mounted fixture replaces the shaft torque the
+    torque sensor samples (``SimTorqueSensor.mount``). Everything after the shaft is the
+    sensor's own: its hidden true transfer, its noise, its dropouts, and on the emulated rig
+    the I/O unit and the real driver. After each change of load the torque rings at
+    ``ring_hz``, decaying with ``ring_tau_s``, from the old torque to the new one.
+    """
+
+    def __init__(
+        self,
+        sensor: SimTorqueSensor,
+        *,
+        ring_hz: float = FIXTURE_RING_HZ,
+        ring_tau_s: float = FIXTURE_RING_TAU_S,
+    ) -> None:
+        if not (ring_hz > 0 and ring_tau_s > 0):
+            raise ValueError(f"ring_hz, ring_tau_s = {ring_hz!r}, {ring_tau_s!r}: must be > 0")
+        self._sensor = sensor
+        self._hw = sensor._hw
+        self._w = 2.0 * math.pi * ring_hz
+        self._tau_ns = ring_tau_s * 1e9
+        # One entry per change of load: (time, torque before, torque after).
+        self._t_ns = np.array([self._hw.t_ns], dtype=np.int64)
+        self._before = np.zeros(1)
+        self._after = np.zeros(1)
+        sensor.mount(self)
+
+    @property
+    def torque_nm(self) -> float:
+        """The static torque of the load on the bar now (without the ringing)."""
+        return float(self._after[-1])
+
+    def load(
+        self,
+        mass_kg: float,
+        bar_m: float = STANDARD_BAR_M,
+        angle_rad: float = 0.0,
+        g_mps2: float = THESIS_G_MPS2,
+    ) -> float:
+        """Hang mass_kg at the end of the bar (replacing what hung there); return the torque."""
+        if not (math.isfinite(mass_kg) and mass_kg >= 0):
+            raise ValueError(f"mass_kg = {mass_kg!r}: must be finite and >= 0")
+        if not (math.isfinite(bar_m) and bar_m > 0):
+            raise ValueError(f"bar_m = {bar_m!r}: must be > 0")
+        if not abs(angle_rad) < math.pi / 2:
+            raise ValueError(f"angle_rad = {angle_rad!r}: must be within (-pi/2, pi/2)")
+        if not (math.isfinite(g_mps2) and g_mps2 > 0):
+            raise ValueError(f"g_mps2 = {g_mps2!r}: must be > 0")
+        torque = mass_kg * g_mps2 * bar_m * math.cos(angle_rad)  # ch. 7.2.1
+        self._change(torque)
+        return torque
+
+    def unload(self) -> None:
+        """Take the mass off: the tared bar carries no torque."""
+        self._change(0.0)
+
+    def dismount(self) -> None:
+        """Take the fixture off: the sensor samples the Plant's shaft again."""
+        self._sensor.mount(None)
+
+    def _change(self, torque_nm: float) -> None:
+        with self._hw.lock:
+            t = self._hw.t_ns
+            now = float(self.torque_at(np.array([t], dtype=np.int64))[0])
+            if t == self._t_ns[-1]:  # two changes in one tick: the later one stands
+                self._after[-1] = torque_nm
+                return
+            self._t_ns = np.append(self._t_ns, t)
+            self._before = np.append(self._before, now)
+            self._after = np.append(self._after, torque_nm)
+
+    def torque_at(self, t_ns: IntArray) -> np.ndarray:
+        """Shaft torque at each time: the load then, ringing from the previous one."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        i = np.searchsorted(self._t_ns, t, side="right") - 1
+        i = np.maximum(i, 0)
+        age = (t - self._t_ns[i]).astype(np.float64)
+        ring = np.exp(-age / self._tau_ns) * np.cos(self._w * age * 1e-9)
+        return self._after[i] + (self._before[i] - self._after[i]) * ring
