@@ -23,7 +23,16 @@ from typing import Any
 from bench import rig as rigs
 from bench.sequence import Condition, Sequence, SequenceFileError, load
 from bench.sequencer import EXIT_ABORTED, Outcome, Sequencer
-from recordings import Metadata, Recorder, RecordingError, ResultRow, RunState, read
+from recordings import (
+    Event,
+    EventKind,
+    Metadata,
+    Recorder,
+    RecordingError,
+    ResultRow,
+    RunState,
+    read,
+)
 
 CSV_FIELDS = (
     "condition",
@@ -192,6 +201,9 @@ def run_sequence(
         the_rig = rigs.build(cfg, source, base)
     except rigs.RigFileError as exc:
         raise RunInputError(str(exc)) from None
+    cal_warning = the_rig.calibration_warning()  # older than [calibration] max_age_days
+    if cal_warning:
+        notify(f"warning: {cal_warning}")
     recorder: Recorder | None = None
     rows_csv: _CsvRows | None = None
     try:
@@ -204,6 +216,9 @@ def run_sequence(
             if callable(to_json):
                 recorder.attach("calibration.json", str(to_json()).encode(), "application/json")
             rows_csv = _CsvRows(path.with_suffix(".csv"))
+            if cal_warning:
+                t_ns = the_rig.clock.now_ns()
+                recorder(Event(t_ns, EventKind.warning, "calibration age", detail=cal_warning))
 
         def row_out(row: ResultRow) -> None:
             if rows_csv is not None:

@@ -173,7 +173,7 @@ def register(app: typer.Typer) -> None:
                 on_start=on_start,  # type: ignore[arg-type]
                 on_tick=on_tick,
                 install_signals=True,
-                notify=lambda m: console.print(f"[yellow]{m}[/]"),
+                notify=lambda m: console.print(f"[yellow]{m}[/]", soft_wrap=True),
             )
         except RunInputError as exc:
             live.stop()

@@ -187,3 +187,117 @@ def test_settle_bad_input(tmp_path: Path) -> None:
     res = runner.invoke(app, ["calibrate", "settle", str(samples), str(marks), "--out", str(out)])
     assert res.exit_code == 2 and "no step settled" in " ".join(res.stderr.split())
     assert not out.exists()
+
+
+# --- calibrate live -----------------------------------------------------------------------
+
+HIDDEN_GAIN, HIDDEN_ZERO = 24.7, 2.013  # the simulated sensor's truth, hidden from the driver
+HIDDEN_RIG = f"""
+[rig]
+name = "hidden"
+[plant]
+topology = "rig"
+synchronizer = "unilateral"
+motor_rpm = 0.0
+[calibration]
+{{cal}}
+sim_true_gain_nm_per_v = {HIDDEN_GAIN}
+sim_true_zero_v = {HIDDEN_ZERO}
+[motor]
+backend = "sim"
+[valve]
+backend = "sim"
+[encoder]
+backend = "sim"
+[torque_sensor]
+backend = "sim"
+"""
+
+
+def _hidden_rig(tmp_path: Path, cal: str = "", name: str = "hidden.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(HIDDEN_RIG.format(cal=cal), encoding="utf-8")
+    return p
+
+
+def test_live_calibration_on_the_sim_rig_recovers_the_hidden_gain_and_offset(
+    tmp_path: Path,
+) -> None:
+    rig = _hidden_rig(tmp_path)
+    out = tmp_path / "live.cal.json"
+    res = runner.invoke(
+        app,
+        ["calibrate", "live", "--rig", str(rig), "--unload", "--json", "--out", str(out),
+         "--sensor-id", "sim-gauge", "--operator-name", "pytest"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert len(data["points"]) == 13 and not data["rejected_steps"]
+    gain, u_gain = data["coefficients"][1], data["u_coefficients"][1]
+    zero, u_zero = data["zero_v"], data["u_zero_v"]
+    # The issue's check: recovered within the reported (k = 2) uncertainty.
+    assert abs(gain - HIDDEN_GAIN) <= 2 * u_gain, (gain, u_gain)
+    assert abs(zero - HIDDEN_ZERO) <= 2 * u_zero, (zero, u_zero)
+    assert data["hysteresis"]["max_abs_nm"] < 0.01
+    assert abs(data["zero_return"]["difference_nm"]) < 0.01
+    assert data["model_choice"]["suggested_order"] == 1
+    cal = load_calibration(out)
+    assert cal.id == data["id"] and cal.sensor_id == "sim-gauge" and cal.operator == "pytest"
+    assert cal.source.startswith(f"calibrate live on {rig}")
+    # The new file on the same rig: the driver now reads the fixture's torques right.
+    from bench import rig as rigmod
+    from sim.devices import SimDeadWeightFixture
+
+    with rigmod.load(_hidden_rig(tmp_path, 'file = "live.cal.json"', "calibrated.toml")) as r:
+        fixture = SimDeadWeightFixture(r.sim_devices["torque_sensor"])
+        torque = fixture.load(3.0)
+        t = r.clock.now_ns()
+        t += 4000 * r.clock.tick_ns  # the bar rings down (0.25 s)
+        r.clock.wait_until(t)
+        r.torque_sensor.read()
+        # A reading averaged as the points were (one 1 s window): the fit's s is the scatter
+        # of such averages, not of single 10 kHz samples (2 mV rms, 0.05 Nm).
+        t += 1000 * r.clock.tick_ns
+        r.clock.wait_until(t)
+        blk = r.torque_sensor.read()
+        assert len(blk) == 10_000
+        assert blk.calibration_id == cal.id
+        read_nm = float(np.mean(blk.torque_nm))
+        assert abs(read_nm - torque) <= float(
+            cal.expanded_uncertainty_nm(blk.voltage.values.mean())
+        )
+
+
+def test_live_with_the_console_operator_prompts_for_each_mass(tmp_path: Path) -> None:
+    out = tmp_path / "c.cal.json"
+    res = runner.invoke(
+        app,
+        ["calibrate", "live", "--operator", "console", "--masses", "0,2,4", "--out", str(out)],
+        input="\n\n\n",
+    )
+    assert res.exit_code == 0, res.output
+    for i, m in enumerate((0, 2, 4), 1):
+        assert f"step {i}/3 (loading): hang {m} kg, press Enter" in res.output
+    assert load_calibration(out).coefficients[1] == pytest.approx(25.2, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--masses", "0,x"], "--masses: item 2 'x' is not a mass"),
+        (["--masses", "0,-1"], "--masses: item 2 = -1"),
+        (["--masses", "0"], "nothing written"),
+        (["--operator", "robot"], "--operator robot"),
+        (["--bar-angle-deg", "95"], "--bar-angle-deg 95"),
+        (["--out", "x.txt"], "the extension must be .json"),
+        (["--rig", "nope.toml"], "nope.toml: cannot read the rig file"),
+    ],
+)
+def test_live_bad_input_exits_2_and_writes_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], message: str
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["calibrate", "live", "--masses", "0,1", *args])
+    assert res.exit_code == 2, res.output
+    assert message in " ".join(res.output.split())
+    assert not list(tmp_path.glob("*.json"))

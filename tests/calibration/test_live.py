@@ -105,3 +105,29 @@ def test_scripted_operator_file(tmp_path: Path) -> None:
         path.write_text(text)
         with pytest.raises(PointsError, match=message):
             ScriptedOperator.from_file(path)
+
+
+def test_console_operator_prompts_and_stops_on_q_or_end_of_input() -> None:
+    from calibration.live import ConsoleOperator, loading_unloading
+
+    loads = loading_unloading([0, 2.5, 5])
+    assert [(ld.mass_kg, ld.series) for ld in loads] == [
+        (0.0, "loading"), (2.5, "loading"), (5.0, "loading"),
+        (2.5, "unloading"), (0.0, "unloading"),
+    ]  # fmt: skip
+    asked: list[str] = []
+    answers = iter(["", "", "q"])
+
+    def ask(prompt: str) -> str:
+        asked.append(prompt)
+        return next(answers)
+
+    op = ConsoleOperator(loads, ask=ask)
+    assert op.next_load() == loads[0] and op.next_load() == loads[1]
+    assert op.next_load() is None  # "q": the operator stops early
+    assert asked[1] == "step 2/5 (loading): hang 2.5 kg, press Enter (q to stop) "
+
+    def eof(_prompt: str) -> str:
+        raise EOFError
+
+    assert ConsoleOperator(loads, ask=eof).next_load() is None

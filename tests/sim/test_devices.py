@@ -11,7 +11,13 @@ import pytest
 from bench import rig as rigmod
 from drivers.base import Block, ValveState
 from drivers.errors import DriveFault
-from sim.devices import SimEncoder, SimMotorSpeedController, SimPneumaticValve, SimTorqueSensor
+from sim.devices import (
+    SimDeadWeightFixture,
+    SimEncoder,
+    SimMotorSpeedController,
+    SimPneumaticValve,
+    SimTorqueSensor,
+)
 
 
 @pytest.fixture(params=["sim", "emulated"])
@@ -117,6 +123,62 @@ def test_drive_fault_latches_until_reset(rig: rigmod.Rig) -> None:
     m.enable()
     run(rig, 0.002)
     assert m.read().enabled
+
+
+def _mean_voltage(r: rigmod.Rig, seconds: float) -> float:
+    """Mean raw voltage through the driver over the last `seconds` (read every tick)."""
+    r.torque_sensor.read()
+    vs = []
+    for _ in range(round(seconds * 1e9 / r.clock.tick_ns)):
+        run(r, 0.001)
+        vs.append(r.torque_sensor.read().voltage.values)
+    return float(np.mean(np.concatenate(vs)))
+
+
+def test_dead_weight_fixture_loads_the_sensor_through_its_true_transfer(rig: rigmod.Rig) -> None:
+    sensor = rig.sim_devices["torque_sensor"]  # behind the I/O unit on the emulated rig
+    assert isinstance(sensor, SimTorqueSensor)
+    true = sensor.true_transfer
+    fixture = SimDeadWeightFixture(sensor)
+    run(rig, 0.05)
+    assert _mean_voltage(rig, 0.1) == pytest.approx(float(true.voltage_v(np.array(0.0))), abs=1e-3)
+    torque = fixture.load(2.0, bar_m=0.79, angle_rad=np.radians(30), g_mps2=9.81)
+    assert torque == pytest.approx(2.0 * 9.81 * 0.79 * np.cos(np.radians(30)))  # m g L cos(theta)
+    run(rig, 2.5)  # the bar rings down (0.25 s)
+    assert _mean_voltage(rig, 0.5) == pytest.approx(
+        float(true.voltage_v(np.array(torque))), abs=1e-3
+    )
+    fixture.unload()
+    run(rig, 2.5)
+    assert _mean_voltage(rig, 0.5) == pytest.approx(float(true.voltage_v(np.array(0.0))), abs=1e-3)
+
+
+def test_dead_weight_fixture_rings_then_dismounts(simrig: rigmod.Rig) -> None:
+    sensor = simrig.sim_devices["torque_sensor"]
+    assert isinstance(sensor, SimTorqueSensor)
+    fixture = SimDeadWeightFixture(sensor)
+    run(simrig, 0.01)
+    sensor.read()
+    t = fixture.load(5.0)
+    assert fixture.torque_nm == pytest.approx(5.0 * 9.8 * 0.79)
+    run(simrig, 3.0)
+    v = sensor.read().voltage.values
+    torque = simrig.torque_sensor.calibration.torque_nm(v)
+    assert torque[0] == pytest.approx(0.0, abs=0.5)  # continuous: the load takes time
+    assert torque.max() > 1.2 * t  # the hanger overshoots, then rings down
+    assert torque[-100:].mean() == pytest.approx(t, abs=0.05)
+    fixture.dismount()
+    run(simrig, 0.01)
+    b = sensor.read()
+    assert simrig.hardware is not None
+    assert np.mean(b.torque_nm) == pytest.approx(simrig.hardware.out.sensor_torque_nm, abs=0.5)
+    for bad in (
+        {"mass_kg": -1.0},
+        {"mass_kg": 1.0, "bar_m": 0.0},
+        {"mass_kg": 1.0, "angle_rad": 2.0},
+    ):
+        with pytest.raises(ValueError, match=next(iter(bad.keys() - {"mass_kg"}), "mass_kg")):
+            fixture.load(**bad)
 
 
 # --- simulated-only: faults and determinism ---------------------------------------------
