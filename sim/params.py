@@ -516,3 +516,8 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, float):
         return repr(value)
     return str(value)
+
+
+def dataclass_field_names() -> dict[str, set[str]]:
+    """Every parameter section and its field names (for dotted names like rig.k_rg)."""
+    return {name: {f.name for f in dataclasses.fields(cls)} for name, cls in SECTIONS.items()}

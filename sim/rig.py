@@ -77,6 +77,10 @@ def simulate_rig(
                 return True
         return until is None
 
+    def run_n(n_steps: int) -> None:
+        nonlocal k
+        k = plant.advance(n_steps, rec, k)
+
     def mark(value: str) -> None:
         steps.append(Event(plant.t_s, "step", value))
 
@@ -108,8 +112,10 @@ def simulate_rig(
     run_for(scenario.settle_s, each=follow)
     mark("fire")
     t_fire = plant.t_s
-    plant.command(shift_force=1.0)
-    locked = run_for(scenario.engage_timeout_s, lambda: plant._d[L.D_LOCK] > 0.0)
+    locked = _fire(plant, scenario, rec, every, lambda n: run_n(n))
+    if not locked:
+        left = scenario.engage_timeout_s - (plant.t_s - t_fire)
+        locked = left > 0 and run_for(left, lambda: plant._d[L.D_LOCK] > 0.0)
     t_lock = (
         next(e.t_s for e in plant.events() if e.kind == "lock" and e.t_s >= t_fire)
         if locked
@@ -128,6 +134,43 @@ def simulate_rig(
     res = Result(channels=channels, units=units, events=events)
     res.shifts = [_metrics(channels, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)]
     return res
+
+
+def _fire(
+    plant: Plant,
+    scenario: Scenario,
+    rec: np.ndarray,
+    every: int,
+    advance: Callable[[int], None],
+) -> bool:
+    """Fire the valve: after valve_delay_s the force rises to F_a with valve_rise_s.
+
+    Stepped one sample period at a time while the force changes (a 5 ms tick would be
+    coarser than the rise); returns whether the sleeve locked up meanwhile.
+    """
+    delay, rise = scenario.valve_delay_s, scenario.valve_rise_s
+    if delay <= 0.0 and rise <= 0.0:
+        plant.command(shift_force=1.0)
+        return False
+    t0 = plant.t_s
+    dt = every * plant.params.numerics.dt_s
+    while True:
+        age = plant.t_s - t0
+        if age < delay:
+            force = 0.0
+        elif rise > 0.0:
+            force = 1.0 - math.exp(-(age - delay) / rise)
+        else:
+            force = 1.0
+        if force > 0.999:
+            plant.command(shift_force=1.0)
+            return False
+        plant.command(shift_force=force)
+        advance(every)
+        if plant._d[L.D_LOCK] > 0.0:
+            return True
+        if age > scenario.engage_timeout_s or not math.isfinite(dt):
+            return False
 
 
 def _metrics(

@@ -38,6 +38,8 @@ class Scenario:
     direction: str = "sleeve-faster"
     settle_s: float = 0.1
     engage_timeout_s: float = 1.0
+    valve_delay_s: float = 0.0  # rig: fire command to the force starting to rise
+    valve_rise_s: float = 0.0  # rig: time constant of the force's rise to F_a
     profile: str = "step"
     restore: bool = True
     lead_s: float = 0.05
@@ -65,6 +67,11 @@ class Scenario:
             for name in ("settle_s", "engage_timeout_s"):
                 if not getattr(self, name) > 0.0:
                     raise ParameterError(f"scenario.{name} = {getattr(self, name)}: must be > 0 s")
+            for name in ("valve_delay_s", "valve_rise_s"):
+                if not 0.0 <= getattr(self, name) <= 1.0:
+                    raise ParameterError(
+                        f"scenario.{name} = {getattr(self, name)}: must be in [0, 1] s"
+                    )
         elif len(self.gears) < 2:
             raise ParameterError(f"scenario.gears = {self.gears!r}: need at least two gears")
         for g in self.gears:

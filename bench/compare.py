@@ -1,0 +1,766 @@
+"""Compare a recording against the model (or another recording), and fit model parameters.
+
+For each engagement in the recording: its conditions (motor speed, the speed difference
+at firing, the valve's response) are read back, the model runs the same engagement the
+bench's way (rig topology, the recording's synchronizer variant), the two torque traces
+are put on one time axis (fire command at zero, refined by cross-correlation within a
+bounded lag), and the differences are measured: torque peak, engaging time, NRMSE and fit
+of the torque over the engagement window, the lag of the peaks. The model's parameters
+come from the caller (``--params`` or the defaults), never from the recording's own rig
+file: that would compare the simulated rig with itself.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from bench.detect import EngagementDetector
+from drivers.base import ValveState
+from recordings import EventKind, Recording, RecordingError, read
+from sim import ParameterError, Params, Plant, Scenario, simulate
+from sim.devices import SimHardware, SimMotorSpeedController, SimPneumaticValve
+from sim.params import dataclass_field_names
+
+NS = 1e9
+RPM = 30.0 / math.pi
+# The sensor's true valve model has a first-order rise; the pressure switch reads "engage"
+# at half force, so the dead time is the response less ln 2 of the rise.
+VALVE_RISE_S = 0.010
+AFTER_LOCK_S = 0.2  # the torque peak and the comparison window extend this past lock-up
+PHASE_SCAN = 16  # starting angles tried per pitch when estimating an engagement's phase
+FIT_BEFORE_S = 0.05  # the fitted torque window around the test's peak
+FIT_AFTER_S = 0.15
+ENCODER_WINDOW_S = 0.01  # the encoder driver's speed window (drivers.base.Encoder)
+TICK_S = 1e-3  # the bench's control tick
+DRIVE_RAMP_RPM_PER_S = 2000.0  # the simulated drive's setpoint ramp (bench/rigs/sim.toml)
+
+
+class CompareError(ValueError):
+    """Input compare cannot use (the message says which and why)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Trace:
+    """One engagement's signals, time in seconds from the fire command."""
+
+    t_s: np.ndarray
+    torque_nm: np.ndarray
+    speed_t_s: np.ndarray
+    output_rpm: np.ndarray
+    motor_rpm: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Engagement:
+    """A recorded engagement: its conditions, results and signals."""
+
+    condition: int
+    motor_rpm: float
+    dspeed_rpm: float  # as set, signed (output side minus motor side)
+    dspeed_at_fire_rpm: float
+    valve_response_s: float
+    engaged: bool
+    torque_peak_nm: float
+    engaging_time_s: float
+    trace: Trace
+    commands: Commands | None = None  # what the bench commanded, from the release on
+
+
+@dataclass(frozen=True, slots=True)
+class Commands:
+    """The bench's commands over one engagement, one per control tick.
+
+    Times in seconds from the fire command; motor setpoint (rpm) and valve command
+    (-1 release, 0 vent, +1 engage), as recorded.
+    """
+
+    t_s: np.ndarray
+    motor_setpoint_rpm: np.ndarray
+    valve: np.ndarray
+    start_rpm: float  # the motor's speed when the cycle began
+
+
+@dataclass(frozen=True, slots=True)
+class Tolerances:
+    """When an engagement's comparison passes."""
+
+    peak_pct: float = 25.0
+    time_ms: float = 50.0
+    nrmse: float = 0.25
+    max_lag_ms: float | None = None  # None: one tooth pitch at the speed difference
+
+
+@dataclass(frozen=True, slots=True)
+class EngagementMetrics:
+    """Test against model for one engagement."""
+
+    condition: int
+    dspeed_at_fire_rpm: float
+    test_peak_nm: float
+    model_peak_nm: float
+    peak_err_nm: float
+    peak_err_pct: float
+    test_time_s: float
+    model_time_s: float
+    time_err_ms: float
+    nrmse: float
+    fit_pct: float
+    lag_ms: float  # shift applied to the model by the cross-correlation
+    peak_lag_ms: float  # model peak time minus test peak time, after the shift
+    passed: bool
+    reason: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {k: _num(getattr(self, k)) for k in self.__slots__}
+
+
+@dataclass(slots=True)
+class Comparison:
+    """Every engagement's metrics and the overall figures."""
+
+    reference: str  # "model" or the other recording's path
+    engagements: list[EngagementMetrics]
+    models: list[Trace | None] = field(default_factory=list)
+    tests: list[Engagement] = field(default_factory=list)
+
+    def overall(self) -> dict[str, Any]:
+        """Means and worst cases over the engagements."""
+        e = [m for m in self.engagements if math.isfinite(m.nrmse)]
+        if not e:
+            return {"engagements": len(self.engagements), "passed": 0}
+        return {
+            "engagements": len(self.engagements),
+            "passed": sum(m.passed for m in self.engagements),
+            "mean_abs_peak_err_pct": float(np.mean([abs(m.peak_err_pct) for m in e])),
+            "max_abs_peak_err_pct": float(np.max([abs(m.peak_err_pct) for m in e])),
+            "mean_abs_time_err_ms": float(np.mean([abs(m.time_err_ms) for m in e])),
+            "max_abs_time_err_ms": float(np.max([abs(m.time_err_ms) for m in e])),
+            "mean_nrmse": float(np.mean([m.nrmse for m in e])),
+            "mean_fit_pct": float(np.mean([m.fit_pct for m in e])),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {
+            "reference": self.reference,
+            "overall": self.overall(),
+            "engagements": [m.to_dict() for m in self.engagements],
+        }
+
+
+def _num(v: Any) -> Any:
+    if isinstance(v, float | np.floating):
+        return float(v) if math.isfinite(v) else None
+    return v
+
+
+# --- reading the recording ----------------------------------------------------------------
+
+
+def load(path: Path) -> Recording:
+    """Read a recording for comparison (finished or not)."""
+    try:
+        rec = read(path)
+    except (RecordingError, OSError) as exc:
+        raise CompareError(f"{path}: {exc}") from None
+    if not rec.results:
+        raise CompareError(f"{path}: the recording holds no engagement results")
+    for ch in ("torque_nm", "encoder_speed_rpm", "motor_speed_rpm"):
+        if ch not in rec.signals:
+            raise CompareError(f"{path}: the recording has no {ch} channel")
+    return rec
+
+
+def plant_of(rec: Recording) -> tuple[str, str]:
+    """Topology and synchronizer the recording names (the thesis rig if it names none)."""
+    try:
+        plant = json.loads(rec.metadata.extra.get("plant", "{}") or "{}")
+    except json.JSONDecodeError:
+        plant = {}
+    return plant.get("topology", "rig"), plant.get("synchronizer", "unilateral")
+
+
+def engagements(rec: Recording) -> list[Engagement]:
+    """The recording's engagements with their signals, fire command at t = 0."""
+    fires = [
+        e.t_ns
+        for e in rec.events
+        if e.kind is EventKind.step and e.name == "fire" and e.value != "recover"
+    ]
+    # The replay starts where the condition's cycle does (spin-up): the plant engaged and
+    # steady at the speed the drive had then, as on the bench.
+    releases = [
+        e.t_ns
+        for e in rec.events
+        if e.kind is EventKind.step and e.name == "spin_up" and e.value != "recover"
+    ]
+    tq = rec.signals["torque_nm"]
+    enc = rec.signals["encoder_speed_rpm"]
+    mot = rec.signals["motor_speed_rpm"]
+    cmd = rec.signals.get("motor_speed_cmd_rpm")
+    valve = rec.signals.get("valve_cmd")
+    out: list[Engagement] = []
+    for row in rec.results:
+        v = row.values
+        before = [t for t in fires if t <= row.t_ns]
+        if not before:
+            continue
+        t_fire = before[-1]
+        te = v.get("engaging_time_s", math.nan)
+        span = (te if math.isfinite(te) else 1.0) + AFTER_LOCK_S
+        lo, hi = t_fire - 0.05 * NS, t_fire + span * NS
+        m = (tq.t_ns >= lo) & (tq.t_ns <= hi)
+        ms = (enc.t_ns >= lo) & (enc.t_ns <= hi)
+        trace = Trace(
+            (tq.t_ns[m] - t_fire) / NS,
+            tq.values[m],
+            (enc.t_ns[ms] - t_fire) / NS,
+            enc.values[ms],
+            np.interp(enc.t_ns[ms], mot.t_ns, mot.values),
+        )
+        commands = None
+        rel = [t for t in releases if t <= t_fire]
+        if cmd is not None and valve is not None and rel:
+            mc = (cmd.t_ns >= rel[-1]) & (cmd.t_ns <= hi)
+            commands = Commands(
+                (cmd.t_ns[mc] - t_fire) / NS,
+                cmd.values[mc],
+                np.interp(cmd.t_ns[mc], valve.t_ns, valve.values),
+                float(np.interp(rel[-1], mot.t_ns, mot.values)),
+            )
+        out.append(
+            Engagement(
+                commands=commands,
+                condition=int(v.get("condition", len(out))),
+                motor_rpm=v.get("motor_rpm", math.nan),
+                dspeed_rpm=v.get("dspeed_rpm", math.nan),
+                dspeed_at_fire_rpm=v.get("dspeed_at_fire_rpm", math.nan),
+                valve_response_s=v.get("valve_response_s", math.nan),
+                engaged=v.get("engaged", 0.0) > 0.5,
+                torque_peak_nm=v.get("torque_peak_nm", math.nan),
+                engaging_time_s=te,
+                trace=trace,
+            )
+        )
+    return out
+
+
+# --- the model's side -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class ModelRun:
+    """The model's engagement: trace, peak and engaging time (fire command to lock-up as
+    the bench would detect it)."""
+
+    trace: Trace
+    engaged: bool
+    torque_peak_nm: float
+    engaging_time_s: float
+
+
+def model_engagement(
+    eng: Engagement,
+    params: Params,
+    topology: str,
+    synchronizer: str,
+    lock_tolerance_rpm: float = 3.0,
+    lock_confirm_s: float = 0.02,
+    phase_rad: float | None = None,
+) -> ModelRun:
+    """Run the model under the recorded conditions of one engagement.
+
+    phase_rad: where the prong starts against the ring teeth when the sleeve leaves
+    neutral (the model's ring_phase_rad), if it has been estimated for this engagement.
+    """
+    if phase_rad is not None:
+        if synchronizer == "unilateral":
+            params = params.replace(unilateral={"ring_phase_rad": phase_rad})
+        else:
+            params = params.replace(synchronizer={"ring_phase_rad": [phase_rad] * 3})
+    dn = eng.dspeed_at_fire_rpm if math.isfinite(eng.dspeed_at_fire_rpm) else eng.dspeed_rpm
+    response = eng.valve_response_s if math.isfinite(eng.valve_response_s) else 0.0
+    delay = max(0.0, response - VALVE_RISE_S * math.log(2.0))
+    sc = Scenario(
+        topology=topology,
+        synchronizer=synchronizer,
+        motor_rpm=eng.motor_rpm,
+        direction="sleeve-faster" if dn >= 0 else "sleeve-slower",
+        params=params.replace(control={"dspeed_rpm": max(abs(dn), 0.1)}),
+        valve_delay_s=min(delay, 1.0),
+        valve_rise_s=VALVE_RISE_S if response > 0 else 0.0,
+        tail_s=AFTER_LOCK_S + 0.05,
+    )
+    res = simulate(sc)
+    s = res.shifts[0]
+    t = res.t - s.engage_start_s
+    trace = Trace(t, res["t_sensor"], t, res["w_brake"] * RPM, res["w_motor"] * RPM)
+    lock = detected_lock_s(trace, response, lock_tolerance_rpm, lock_confirm_s)
+    engaged = math.isfinite(lock)
+    return ModelRun(trace, engaged, s.torque_peak_nm, lock)
+
+
+def run_model(
+    eng: Engagement,
+    params: Params,
+    topology: str,
+    synchronizer: str,
+    phase_rad: float | None = None,
+) -> ModelRun:
+    """The model's run of one engagement: through the bench's recorded commands when the
+    recording has them, else the bench's procedure scripted from the recorded conditions."""
+    if eng.commands is not None and eng.commands.t_s.size:
+        return replay_engagement(eng, params, topology, synchronizer)
+    return model_engagement(eng, params, topology, synchronizer, phase_rad=phase_rad)
+
+
+def replay_engagement(
+    eng: Engagement,
+    params: Params,
+    topology: str,
+    synchronizer: str,
+    lock_tolerance_rpm: float = 3.0,
+    lock_confirm_s: float = 0.02,
+) -> ModelRun:
+    """Run the model through the bench's own commands of one engagement, tick by tick.
+
+    The plant starts engaged and steady at the condition's speed (where the bench was when
+    it released the sleeve) and gets, every 1 ms, the motor setpoint and valve command the
+    bench recorded, through the same drive ramp and valve dynamics as the simulated rig's
+    devices. So the model sees the same release, the same coasting and the same speed
+    difference at firing as the test did.
+    """
+    c = eng.commands
+    assert c is not None
+    plant = Plant(
+        params, gear=1, motor_rpm=c.start_rpm, topology=topology, synchronizer=synchronizer
+    )
+    hw = SimHardware(plant, tick_s=TICK_S)
+    motor = SimMotorSpeedController(hw, ramp_rpm_per_s=DRIVE_RAMP_RPM_PER_S)
+    valve = SimPneumaticValve(hw)
+    motor.enable()
+    n = c.t_s.size
+    t = np.empty(n)
+    torque = np.empty(n)
+    out = np.empty(n)
+    mot = np.empty(n)
+    last_valve = math.nan
+    for i in range(n):
+        # The bench records the commands in force when it reads the sensors, before it
+        # decides the tick's new ones: the command applied over tick i is sample i + 1.
+        j = min(i + 1, n - 1)
+        motor.set_speed_rpm(float(c.motor_setpoint_rpm[j]))
+        vc = float(c.valve[j])
+        if vc != last_valve:
+            last_valve = vc
+            (valve.engage if vc > 0.5 else valve.release if vc < -0.5 else valve.vent)()
+        hw.tick()
+        o = hw.out
+        t[i] = c.t_s[i] + TICK_S
+        torque[i] = o.sensor_torque_nm
+        out[i] = o.encoder_rad_s * RPM
+        mot[i] = o.motor_rad_s * RPM
+    trace = Trace(t, torque, t, out, mot)
+    response = eng.valve_response_s if math.isfinite(eng.valve_response_s) else 0.0
+    lock = detected_lock_s(trace, response, lock_tolerance_rpm, lock_confirm_s)
+    m = (t >= 0.0) & (t <= (lock if math.isfinite(lock) else t[-1]) + AFTER_LOCK_S)
+    peak = float(np.max(np.abs(torque[m]))) if m.any() else math.nan
+    return ModelRun(trace, math.isfinite(lock), peak, lock)
+
+
+def detected_lock_s(
+    trace: Trace, valve_response_s: float, tolerance_rpm: float, confirm_s: float
+) -> float:
+    """Lock-up as the bench detects it, on a model trace (s from fire; NaN if never).
+
+    The same detector the sequencer uses, on what the bench's sensors would show: the
+    brake-shaft speed averaged over the encoder's 10 ms window, minus the motor speed,
+    sampled at the 1 ms tick, after the valve's pressure switch would have switched.
+    Measuring both sides alike is what keeps the comparison free of a bias of its own.
+    """
+    dt = float(np.median(np.diff(trace.t_s))) if trace.t_s.size > 1 else 1e-4
+    n = max(1, round(ENCODER_WINDOW_S / dt))
+    out = np.convolve(trace.output_rpm, np.ones(n) / n)[: trace.output_rpm.size]
+    ticks = np.arange(0.0, float(trace.t_s[-1]), 1e-3)
+    dspeed = np.interp(ticks, trace.t_s, out - trace.motor_rpm)
+    det = EngagementDetector(0, math.nan, lock_tolerance_rpm=tolerance_rpm, confirm_s=confirm_s)
+    empty_t, empty_v = np.zeros(0, dtype=np.int64), np.zeros(0)
+    for tk, dw in zip(ticks, dspeed, strict=True):
+        valve = ValveState.ENGAGE if tk >= valve_response_s else ValveState.RELEASE
+        det.update(round(tk * NS), float(dw), empty_t, empty_v, valve)
+        if det.lock_ns is not None:
+            return det.lock_ns / NS
+    return math.nan
+
+
+# --- comparing two traces -------------------------------------------------------------------
+
+
+def _window(test: Engagement) -> tuple[float, float]:
+    te = test.engaging_time_s if math.isfinite(test.engaging_time_s) else 1.0
+    return 0.0, te + AFTER_LOCK_S
+
+
+def lag_bound_s(test: Engagement, tol: Tolerances, pitch_rad: float = 2 * math.pi / 8) -> float:
+    """How far the model may be shifted: the user's bound, or one tooth pitch of travel.
+
+    Where the prong meets the ring after the valve fires depends on the teeth's angles at
+    that moment, which neither the bench nor the model knows; it moves the engagement by
+    up to the time the speed difference takes to turn one pitch (0.37 s at 20 rpm).
+    """
+    if tol.max_lag_ms is not None:
+        return tol.max_lag_ms / 1e3
+    dw = abs(test.dspeed_at_fire_rpm) / RPM if math.isfinite(test.dspeed_at_fire_rpm) else 0.0
+    return min(0.5, pitch_rad / dw) if dw > 0 else 0.5
+
+
+def best_lag(test: Engagement, ref: Trace, max_lag_s: float) -> float:
+    """Shift of ref (s) that lines its torque up with the test's.
+
+    Coarse: the peaks on one another (within the bound); fine: least squares of the torque
+    over the window within 10 ms of that.
+    """
+    a, b = _window(test)
+    m = (test.trace.t_s >= a) & (test.trace.t_s <= b) & np.isfinite(test.trace.torque_nm)
+    t, y = test.trace.t_s[m], test.trace.torque_nm[m]
+    if t.size < 10:
+        return 0.0
+    t_peak_test = float(t[np.argmax(np.abs(y))])
+    mr = ref.t_s >= -0.05
+    t_peak_ref = float(ref.t_s[mr][np.argmax(np.abs(ref.torque_nm[mr]))])
+    coarse = float(np.clip(t_peak_test - t_peak_ref, -max_lag_s, max_lag_s))
+    lo, hi = max(-max_lag_s, coarse - 0.01), min(max_lag_s, coarse + 0.01)
+    lags = np.arange(lo, hi + 1e-12, 2.5e-4)
+    sse = [float(np.sum((np.interp(t - lag, ref.t_s, ref.torque_nm) - y) ** 2)) for lag in lags]
+    return float(lags[int(np.argmin(sse))])
+
+
+def measure(
+    test: Engagement,
+    ref: Trace,
+    ref_peak: float,
+    ref_time: float,
+    ref_engaged: bool,
+    tol: Tolerances,
+) -> EngagementMetrics:
+    """The comparison figures of one engagement against a reference trace."""
+    lag = best_lag(test, ref, lag_bound_s(test, tol))
+    a, b = _window(test)
+    m = (test.trace.t_s >= a) & (test.trace.t_s <= b)
+    t, y = test.trace.t_s[m], test.trace.torque_nm[m]
+    yhat = np.interp(t - lag, ref.t_s, ref.torque_nm)
+    ok = np.isfinite(y)
+    y, yhat, t = y[ok], yhat[ok], t[ok]
+    span = float(np.ptp(y)) if y.size else math.nan
+    rmse = float(np.sqrt(np.mean((yhat - y) ** 2))) if y.size else math.nan
+    nrmse = rmse / span if span > 0 else math.nan
+    dev = float(np.linalg.norm(y - y.mean())) if y.size else math.nan
+    fit = 100.0 * (1.0 - float(np.linalg.norm(y - yhat)) / dev) if dev > 0 else math.nan
+    peak_lag = math.nan
+    if y.size:
+        peak_lag = 1e3 * (float(t[np.argmax(np.abs(yhat))]) - float(t[np.argmax(np.abs(y))]))
+    peak_err = ref_peak - test.torque_peak_nm
+    pct = 100.0 * peak_err / test.torque_peak_nm if test.torque_peak_nm else math.nan
+    time_err = 1e3 * (ref_time - test.engaging_time_s)
+    reasons = []
+    if test.engaged != ref_engaged:
+        reasons.append("engaged in one, not the other")
+    if not abs(pct) <= tol.peak_pct:
+        reasons.append(f"peak {pct:+.0f} % (tolerance {tol.peak_pct:g} %)")
+    if not abs(time_err) <= tol.time_ms:
+        reasons.append(f"engaging time {time_err:+.0f} ms (tolerance {tol.time_ms:g} ms)")
+    if not nrmse <= tol.nrmse:
+        reasons.append(f"NRMSE {nrmse:.2f} (tolerance {tol.nrmse:g})")
+    return EngagementMetrics(
+        condition=test.condition,
+        dspeed_at_fire_rpm=test.dspeed_at_fire_rpm,
+        test_peak_nm=test.torque_peak_nm,
+        model_peak_nm=ref_peak,
+        peak_err_nm=peak_err,
+        peak_err_pct=pct,
+        test_time_s=test.engaging_time_s,
+        model_time_s=ref_time,
+        time_err_ms=time_err,
+        nrmse=nrmse,
+        fit_pct=fit,
+        lag_ms=1e3 * lag,
+        peak_lag_ms=peak_lag,
+        passed=not reasons,
+        reason="; ".join(reasons),
+    )
+
+
+def compare_model(
+    rec: Recording,
+    params: Params,
+    tol: Tolerances = Tolerances(),
+    *,
+    topology: str | None = None,
+    synchronizer: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> Comparison:
+    """Every engagement of a recording against the model with these parameters."""
+    topo, sync = plant_of(rec)
+    topo, sync = topology or topo, synchronizer or sync
+    tests = engagements(rec)
+    out = Comparison("model", [], [], tests)
+    for i, e in enumerate(tests):
+        mr = run_model(e, params, topo, sync)
+        out.models.append(mr.trace)
+        out.engagements.append(
+            measure(e, mr.trace, mr.torque_peak_nm, mr.engaging_time_s, mr.engaged, tol)
+        )
+        if progress is not None:
+            progress(i + 1, len(tests))
+    return out
+
+
+def compare_recordings(
+    rec: Recording, other: Recording, tol: Tolerances = Tolerances()
+) -> Comparison:
+    """Test against test: the engagements of two recordings, paired by condition."""
+    tests = engagements(rec)
+    refs = {e.condition: e for e in engagements(other)}
+    out = Comparison(str(other.path), [], [], [])
+    for e in tests:
+        r = refs.get(e.condition)
+        if r is None:
+            continue
+        out.tests.append(e)
+        out.models.append(r.trace)
+        out.engagements.append(
+            measure(e, r.trace, r.torque_peak_nm, r.engaging_time_s, r.engaged, tol)
+        )
+    if not out.engagements:
+        raise CompareError(f"{other.path}: no engagement with a condition of {rec.path}")
+    return out
+
+
+# --- fitting parameters -------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class FitResult:
+    """Estimated parameters with 95 % confidence intervals, and the metrics around it."""
+
+    names: list[str]
+    start: list[float]
+    estimate: list[float]
+    ci95: list[float]
+    bounds: list[tuple[float, float]]
+    cost_start: float
+    cost_end: float
+    evaluations: int
+    params: Params
+    before: Comparison
+    after: Comparison
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {
+            "parameters": {
+                n: {"start": s, "estimate": e, "ci95": c, "bounds": list(b)}
+                for n, s, e, c, b in zip(
+                    self.names, self.start, self.estimate, self.ci95, self.bounds, strict=True
+                )
+            },
+            "cost_start": self.cost_start,
+            "cost_end": self.cost_end,
+            "evaluations": self.evaluations,
+            "before": self.before.overall(),
+            "after": self.after.overall(),
+        }
+
+    def toml(self) -> str:
+        """The fitted values as a parameter file the plant loads (--params)."""
+        by_section: dict[str, list[str]] = {}
+        for name, value in zip(self.names, self.estimate, strict=True):
+            section, fld = name.split(".", 1)
+            cur = getattr(getattr(self.params, section), fld)
+            text = f"[{value!r}, {value!r}, {value!r}]" if isinstance(cur, tuple) else repr(value)
+            by_section.setdefault(section, []).append(f"{fld} = {text}")
+        lines = ["# Fitted by harpoon-bench compare --fit (95 % intervals in the report)"]
+        for section, items in by_section.items():
+            lines += ["", f"[{section}]", *items]
+        return "\n".join(lines) + "\n"
+
+
+def parameter(params: Params, name: str) -> float:
+    """The value of a dotted parameter name (a per-gear tuple gives its first gear)."""
+    section, fld = _split(name)
+    v = getattr(getattr(params, section), fld)
+    return float(v[0] if isinstance(v, tuple) else v)
+
+
+def with_values(params: Params, names: Sequence[str], values: Sequence[float]) -> Params:
+    """Params with the named fields set (a per-gear tuple gets the value on every gear)."""
+    over: dict[str, dict[str, Any]] = {}
+    for name, value in zip(names, values, strict=True):
+        section, fld = _split(name)
+        cur = getattr(getattr(params, section), fld)
+        over.setdefault(section, {})[fld] = (
+            [float(value)] * len(cur) if isinstance(cur, tuple) else float(value)
+        )
+    try:
+        return params.replace(**over)
+    except ParameterError as exc:
+        raise CompareError(str(exc)) from None
+
+
+def _split(name: str) -> tuple[str, str]:
+    known = dataclass_field_names()
+    if "." not in name:
+        raise CompareError(
+            f"--fit {name!r}: give section.field, e.g. rig.k_rg or synchronizer.c_sr"
+        )
+    section, fld = name.split(".", 1)
+    if section not in known or fld not in known[section]:
+        sections = ", ".join(sorted(known))
+        hint = (
+            f"; fields of [{section}]: {', '.join(sorted(known[section]))}"
+            if section in known
+            else ""
+        )
+        raise CompareError(f"--fit {name!r}: unknown parameter (sections: {sections}){hint}")
+    return section, fld
+
+
+def residuals(
+    tests: Sequence[Engagement],
+    params: Params,
+    topology: str,
+    synchronizer: str,
+    tol: Tolerances = Tolerances(),
+    phases: Sequence[float | None] | None = None,
+) -> np.ndarray:
+    """Model minus test torque around each engagement's collision, at 1 kHz, lined up.
+
+    Each model run is shifted onto its test (best_lag) before the difference is taken:
+    the teeth's angles at firing, which nobody knows, move the engagement in time but do
+    not change its shape. For the same reason the engaging time is not fitted. A model
+    run that does not engage counts as its whole torque missing.
+    """
+    parts = []
+    for i, e in enumerate(tests):
+        phase = phases[i] if phases is not None else None
+        mr = run_model(e, params, topology, synchronizer, phase)
+        ok = np.isfinite(e.trace.torque_nm)
+        t_all, y_all = e.trace.t_s[ok], e.trace.torque_nm[ok]
+        if not t_all.size:
+            continue
+        t_peak = float(t_all[np.argmax(np.abs(y_all))])
+        m = (t_all >= t_peak - FIT_BEFORE_S) & (t_all <= t_peak + FIT_AFTER_S)
+        t, y = t_all[m][::10], y_all[m][::10]
+        lag = best_lag(e, mr.trace, lag_bound_s(e, tol))
+        parts.append(np.interp(t - lag, mr.trace.t_s, mr.trace.torque_nm) - y)
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _peak_time(tr: Trace, after: float = -0.05) -> float:
+    m = tr.t_s >= after
+    return float(tr.t_s[m][np.argmax(np.abs(tr.torque_nm[m]))])
+
+
+def estimate_phase(
+    e: Engagement, params: Params, topology: str, synchronizer: str, pitch_rad: float
+) -> float:
+    """The prong's starting angle that puts the model's torque peak where the test's is.
+
+    A nuisance parameter of each engagement: the bench cannot see the teeth's angles at
+    firing, and they set when the collision comes. A scan over one pitch, then a finer one
+    around the best.
+    """
+    ok = np.isfinite(e.trace.torque_nm)
+    target = _peak_time(Trace(e.trace.t_s[ok], e.trace.torque_nm[ok], e.trace.t_s[:0],
+                              e.trace.t_s[:0], e.trace.t_s[:0]))  # fmt: skip
+
+    def miss(phase: float) -> float:
+        mr = model_engagement(e, params, topology, synchronizer, phase_rad=phase)
+        return abs(_peak_time(mr.trace) - target) if mr.engaged else math.inf
+
+    grid = np.linspace(0.0, pitch_rad, PHASE_SCAN, endpoint=False)
+    errs = [miss(float(g)) for g in grid]
+    best = float(grid[int(np.argmin(errs))])
+    step = pitch_rad / PHASE_SCAN
+    fine = np.linspace(best - step, best + step, PHASE_SCAN // 2 + 1)
+    errs = [miss(float(g)) for g in fine]
+    return float(fine[int(np.argmin(errs))])
+
+
+def fit(
+    rec: Recording,
+    names: Sequence[str],
+    params: Params,
+    *,
+    bounds: Sequence[tuple[float, float]] | None = None,
+    tol: Tolerances = Tolerances(),
+    topology: str | None = None,
+    synchronizer: str | None = None,
+    max_evaluations: int = 60,
+) -> FitResult:
+    """Least-squares estimate of the named parameters from the recording's engagements."""
+    if not names:
+        raise CompareError("--fit: name at least one parameter")
+    topo, sync = plant_of(rec)
+    topo, sync = topology or topo, synchronizer or sync
+    tests = engagements(rec)
+    x0 = np.array([parameter(params, n) for n in names])
+    if bounds is None:
+        bounds = [(v / 5.0, v * 5.0) if v > 0 else (-1.0, 1.0) for v in x0]
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    if np.any(x0 <= lo) or np.any(x0 >= hi):
+        raise CompareError(f"--fit: the start values {x0.tolist()} are not inside the bounds")
+
+    pitch = params.synchronizer.pitch_rad
+    phases = [
+        estimate_phase(e, params, topo, sync, pitch) if e.commands is None else None for e in tests
+    ]
+
+    def fun(z: np.ndarray) -> np.ndarray:  # z: log of the parameters (all positive here)
+        return residuals(tests, with_values(params, names, np.exp(z)), topo, sync, tol, phases)
+
+    z0 = np.log(x0)
+    before = compare_model(rec, params, tol, topology=topo, synchronizer=sync)
+    r0 = fun(z0)
+    sol = least_squares(
+        fun,
+        z0,
+        bounds=(np.log(lo), np.log(hi)),
+        diff_step=0.01,
+        x_scale=1.0,
+        max_nfev=max_evaluations,
+        method="trf",
+    )
+    est = np.exp(sol.x)
+    m, n = sol.fun.size, sol.x.size
+    s2 = 2.0 * sol.cost / max(m - n, 1)
+    try:
+        cov_z = s2 * np.linalg.inv(sol.jac.T @ sol.jac)
+        ci = 1.96 * np.sqrt(np.clip(np.diag(cov_z), 0.0, None)) * est  # delta method: d x = x d z
+    except np.linalg.LinAlgError:
+        ci = np.full(n, math.nan)
+    fitted = with_values(params, names, est)
+    after = compare_model(rec, fitted, tol, topology=topo, synchronizer=sync)
+    return FitResult(
+        names=list(names),
+        start=x0.tolist(),
+        estimate=est.tolist(),
+        ci95=ci.tolist(),
+        bounds=[(float(a), float(b)) for a, b in zip(lo, hi, strict=True)],
+        cost_start=0.5 * float(r0 @ r0),
+        cost_end=float(sol.cost),
+        evaluations=int(sol.nfev),
+        params=fitted,
+        before=before,
+        after=after,
+    )

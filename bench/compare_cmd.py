@@ -1,0 +1,200 @@
+"""`harpoon-bench compare`: a recording against the model or another recording; fits."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from bench.compare import (
+    CompareError,
+    Comparison,
+    Tolerances,
+    compare_model,
+    compare_recordings,
+    fit,
+    load,
+)
+from sim import ParameterError, load_params
+
+
+def _f(v: float, fmt: str) -> str:
+    return "-" if not math.isfinite(v) else format(v, fmt)
+
+
+def _table(c: Comparison, title: str) -> Table:
+    t = Table(title=title)
+    cols = ("#", "dspeed", "peak test", "peak ref", "peak err", "t_eng test", "t_eng ref",
+            "t err", "NRMSE", "fit", "lag", "result")  # fmt: skip
+    for col in cols:
+        t.add_column(col, justify="left" if col == "result" else "right")
+    for m in c.engagements:
+        t.add_row(
+            str(m.condition),
+            _f(m.dspeed_at_fire_rpm, "+.1f") + " rpm",
+            _f(m.test_peak_nm, ".2f") + " Nm",
+            _f(m.model_peak_nm, ".2f") + " Nm",
+            _f(m.peak_err_pct, "+.1f") + " %",
+            _f(m.test_time_s * 1e3, ".0f") + " ms",
+            _f(m.model_time_s * 1e3, ".0f") + " ms",
+            _f(m.time_err_ms, "+.0f") + " ms",
+            _f(m.nrmse, ".3f"),
+            _f(m.fit_pct, ".1f") + " %",
+            _f(m.lag_ms, "+.1f") + " ms",
+            "[green]pass[/]" if m.passed else f"[red]FAIL[/] {m.reason}",
+        )
+    return t
+
+
+def register(app: typer.Typer) -> None:
+    """Add `compare` to the app."""
+
+    @app.command("compare")
+    def compare_cmd(
+        recording: Annotated[Path, typer.Argument(help="The recording (.mcap) to compare.")],
+        params_file: Annotated[
+            Path | None,
+            typer.Option(
+                "--params",
+                help="Model parameters (TOML) [default: the model's defaults]. Never read "
+                "from the recording: a simulated rig's own parameters are its truth.",
+            ),
+        ] = None,
+        against: Annotated[
+            Path | None,
+            typer.Option(
+                "--against",
+                help="Compare with another recording (test against test, for repeatability) "
+                "instead of the model; engagements are paired by condition.",
+            ),
+        ] = None,
+        fit_names: Annotated[
+            str | None,
+            typer.Option(
+                "--fit",
+                help="Estimate these parameters from the recording (comma separated, "
+                "section.field, e.g. rig.k_rg,rig.c_sensor), by least squares within "
+                "[start/5, start*5].",
+            ),
+        ] = None,
+        write_params: Annotated[
+            Path | None,
+            typer.Option("--write-params", help="With --fit: save the estimates (TOML)."),
+        ] = None,
+        plot: Annotated[
+            Path | None,
+            typer.Option(
+                "--plot",
+                help="Folder for a PNG per engagement (torques and speeds overlaid, the "
+                "engagement window shaded) and a summary PNG.",
+            ),
+        ] = None,
+        rerun: Annotated[
+            Path | None,
+            typer.Option("--rerun", help="Write test and model series on one timeline (.rrd)."),
+        ] = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")] = False,
+        peak_tol: Annotated[
+            float, typer.Option("--peak-tol-pct", help="Torque-peak tolerance (%).")
+        ] = 25.0,
+        time_tol: Annotated[
+            float, typer.Option("--time-tol-ms", help="Engaging-time tolerance (ms).")
+        ] = 50.0,
+        nrmse_tol: Annotated[
+            float, typer.Option("--nrmse-tol", help="Torque NRMSE tolerance (fraction).")
+        ] = 0.25,
+        max_lag: Annotated[
+            float | None,
+            typer.Option(
+                "--max-lag-ms",
+                help="Largest shift of the model onto the test [default: the time the speed "
+                "difference takes to turn one tooth pitch].",
+                show_default=False,
+            ),
+        ] = None,
+    ) -> None:
+        """Compare a recording with the model run under its recorded conditions.
+
+        Each engagement is run by the model through the bench's own recorded commands
+        (drive setpoint, valve), from the start of its cycle, with the recording's plant
+        topology and synchronizer. Model and test are lined up on the fire command and the
+        shift refined by the torque (within --max-lag-ms). Reported per engagement: torque
+        peak error, engaging-time error, NRMSE and fit of the torque over the engagement
+        window, the lag; pass/fail against the tolerances. Exit code 0 when every
+        engagement passes, 1 when one does not, 2 for bad input.
+        """
+        err = Console(stderr=True)
+        out = Console()
+        tol = Tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
+        try:
+            rec = load(recording)
+            params = load_params(params_file)
+            if against is not None:
+                result = compare_recordings(rec, load(against), tol)
+                fitted = None
+            elif fit_names:
+                names = [n.strip() for n in fit_names.split(",") if n.strip()]
+                with err.status(f"fitting {', '.join(names)} to {recording}"):
+                    fitted = fit(rec, names, params, tol=tol)
+                result = fitted.after
+            else:
+                fitted = None
+                result = compare_model(rec, params, tol)
+        except (CompareError, ParameterError) as exc:
+            err.print(f"[bold red]error:[/] {exc}")
+            raise typer.Exit(2) from None
+        if as_json:
+            data = result.to_dict()
+            if fitted is not None:
+                data["fit"] = fitted.to_dict()
+            typer.echo(json.dumps(data, indent=2))
+        else:
+            if fitted is not None:
+                out.print(_table(fitted.before, "before the fit"))
+                ft = Table(title="fitted parameters (95 % intervals from the Jacobian)")
+                for col in ("parameter", "start", "estimate", "95 % interval", "bounds"):
+                    ft.add_column(col, justify="right" if col != "parameter" else "left")
+                for n, s0, e, c, b in zip(
+                    fitted.names, fitted.start, fitted.estimate, fitted.ci95, fitted.bounds,
+                    strict=True,
+                ):  # fmt: skip
+                    ft.add_row(
+                        n, f"{s0:.5g}", f"{e:.5g}", f"± {c:.3g}", f"[{b[0]:.3g}, {b[1]:.3g}]"
+                    )
+                out.print(ft)
+                out.print(
+                    f"cost {fitted.cost_start:.4g} -> {fitted.cost_end:.4g} in "
+                    f"{fitted.evaluations} model evaluations"
+                )
+            title = "after the fit" if fitted else f"{recording} against the {result.reference}"
+            out.print(_table(result, title))
+            o = result.overall()
+            out.print(
+                f"{o['passed']} of {o['engagements']} engagements within tolerance; mean |peak "
+                f"error| {o.get('mean_abs_peak_err_pct', math.nan):.1f} %, mean |time error| "
+                f"{o.get('mean_abs_time_err_ms', math.nan):.0f} ms, mean NRMSE "
+                f"{o.get('mean_nrmse', math.nan):.3f}"
+            )
+        try:
+            if fitted is not None and write_params is not None:
+                write_params.write_text(fitted.toml(), encoding="utf-8")
+                err.print(f"fitted parameters written to {write_params}")
+            if plot is not None:
+                from bench.compare_plots import plot_comparison
+
+                files = plot_comparison(result, plot)
+                err.print(f"{len(files)} plots written to {plot}")
+            if rerun is not None:
+                from bench.compare_plots import rerun_comparison
+
+                rerun_comparison(result, rerun)
+                err.print(f"Rerun file written to {rerun}")
+        except OSError as exc:
+            err.print(f"[bold red]error:[/] cannot write {exc.filename}: {exc.strerror}")
+            raise typer.Exit(2) from None
+        raise typer.Exit(0 if all(m.passed for m in result.engagements) else 1)
