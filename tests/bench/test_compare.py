@@ -106,7 +106,7 @@ def test_test_against_test_pairs_by_condition(plain: Path, tmp_path: Path) -> No
 def test_bad_names_and_files(plain: Path, tmp_path: Path) -> None:
     with pytest.raises(CompareError, match="unknown parameter"):
         fit(load(plain), ["rig.k_nope"], Params())
-    with pytest.raises(CompareError, match="section.field"):
+    with pytest.raises(CompareError, match=r"section\.field"):
         fit(load(plain), ["k_rg"], Params())
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file")
