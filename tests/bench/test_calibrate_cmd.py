@@ -9,8 +9,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from bench import rig as rigmod
 from bench.cli import app
 from calibration import example_points_path, load_calibration
+from sim.devices import SimDeadWeightFixture
+from tests.bench.test_rig import GOOD
 
 runner = CliRunner()
 
@@ -203,15 +206,7 @@ motor_rpm = 0.0
 {{cal}}
 sim_true_gain_nm_per_v = {HIDDEN_GAIN}
 sim_true_zero_v = {HIDDEN_ZERO}
-[motor]
-backend = "sim"
-[valve]
-backend = "sim"
-[encoder]
-backend = "sim"
-[torque_sensor]
-backend = "sim"
-"""
+""" + GOOD.replace("{", "{{").replace("}", "}}")
 
 
 def _hidden_rig(tmp_path: Path, cal: str = "", name: str = "hidden.toml") -> Path:
@@ -245,9 +240,6 @@ def test_live_calibration_on_the_sim_rig_recovers_the_hidden_gain_and_offset(
     assert cal.id == data["id"] and cal.sensor_id == "sim-gauge" and cal.operator == "pytest"
     assert cal.source.startswith(f"calibrate live on {rig}")
     # The new file on the same rig: the driver now reads the fixture's torques right.
-    from bench import rig as rigmod
-    from sim.devices import SimDeadWeightFixture
-
     with rigmod.load(_hidden_rig(tmp_path, 'file = "live.cal.json"', "calibrated.toml")) as r:
         fixture = SimDeadWeightFixture(r.sim_devices["torque_sensor"])
         torque = fixture.load(3.0)

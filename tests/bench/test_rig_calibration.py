@@ -21,8 +21,10 @@ from calibration import (
     read_points_csv,
 )
 from recordings import EventKind, read
+from tests.bench.test_rig import GOOD
 
-SIM = """
+SIM = (
+    """
 [rig]
 name = "calrig"
 [plant]
@@ -31,16 +33,10 @@ synchronizer = "unilateral"
 motor_rpm = 0.0
 [calibration]
 {cal}
-[motor]
-backend = "sim"
-[valve]
-backend = "sim"
-[encoder]
-backend = "sim"
-[torque_sensor]
-backend = "sim"
-noise_v = 0.0
 """
+    + GOOD
+    + "noise_v = 0.0\n"
+)  # the [torque_sensor] section is GOOD's last
 
 ONE_CONDITION = """
 [sequence]
