@@ -377,9 +377,16 @@ def save_channels(result: Result, path: Path) -> None:
 # Sub-commands live in modules of their own; each adds itself to the app with
 # register(app). They are imported here, at the end, so they can use helpers from this
 # module (one line per module, e.g. `from bench import rig_cmd` then `rig_cmd.register(app)`).
-from bench import calibrate_cmd, recording_cmd, rig_cmd, run_cmd  # noqa: E402
+from bench import (  # noqa: E402
+    calibrate_cmd,
+    compare_cmd,
+    recording_cmd,
+    rig_cmd,
+    run_cmd,
+    sweep_cmd,
+)
 
-for _sub in (run_cmd, calibrate_cmd, recording_cmd, rig_cmd):
+for _sub in (run_cmd, calibrate_cmd, recording_cmd, rig_cmd, sweep_cmd, compare_cmd):
     _sub.register(app)
 
 if __name__ == "__main__":  # pragma: no cover
