@@ -17,16 +17,16 @@ import argparse
 import json
 import os
 import platform
-import tempfile
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 # benchmarks/sim.py would shadow the sim package (this folder is first on the path).
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.study import parse, resolve  # noqa: E402
-from bench.sweep import run_sweep  # noqa: E402
+from bench.study import parse, resolve
+from bench.sweep import run_sweep
 
 
 def study_text(per_gear: int) -> str:
