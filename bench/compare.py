@@ -16,6 +16,7 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,8 @@ class Engagement:
     torque_peak_nm: float
     engaging_time_s: float
     trace: Trace
-    commands: Commands | None = None  # what the bench commanded, from the release on
+    commands: Commands | None = None  # what the bench commanded over the whole cycle
+    t_fire_s: float = 0.0  # the fire command, bench time
 
 
 @dataclass(frozen=True, slots=True)
@@ -230,7 +232,11 @@ def engagements(rec: Recording) -> list[Engagement]:
         commands = None
         rel = [t for t in releases if t <= t_fire]
         if cmd is not None and valve is not None and rel:
-            mc = (cmd.t_ns >= rel[-1]) & (cmd.t_ns <= hi)
+            # The whole cycle, up to the next one's start: replayed back to back, the
+            # cycles carry the plant's state from one engagement to the next, as on the rig.
+            nxt = [t for t in releases if t > t_fire]
+            end = nxt[0] if nxt else int(cmd.t_ns[-1]) + 1
+            mc = (cmd.t_ns >= rel[-1]) & (cmd.t_ns < end)
             commands = Commands(
                 (cmd.t_ns[mc] - t_fire) / NS,
                 cmd.values[mc],
@@ -240,6 +246,7 @@ def engagements(rec: Recording) -> list[Engagement]:
         out.append(
             Engagement(
                 commands=commands,
+                t_fire_s=t_fire / NS,
                 condition=int(v.get("condition", len(out))),
                 motor_rpm=v.get("motor_rpm", math.nan),
                 dspeed_rpm=v.get("dspeed_rpm", math.nan),
@@ -323,6 +330,80 @@ def run_model(
     return model_engagement(eng, params, topology, synchronizer, phase_rad=phase_rad)
 
 
+def replay_all(
+    tests: Sequence[Engagement], params: Params, topology: str, synchronizer: str
+) -> list[ModelRun]:
+    """The model's runs of a recording's engagements, replayed back to back in one plant.
+
+    When the engagements' cycles follow one another without a gap (a whole recording) the
+    plant carries its state across them: how the last engagement locked up (the ring's
+    deflection, the prong's place in the groove) shapes the next release, as on the rig.
+    Otherwise each is replayed on its own from a steady engaged start.
+    """
+    chained = bool(tests) and all(e.commands is not None and e.commands.t_s.size for e in tests)
+    if chained:
+        for a, b in pairwise(tests):
+            ca, cb = a.commands, b.commands
+            assert ca is not None and cb is not None
+            gap = (cb.t_s[0] + b.t_fire_s) - (ca.t_s[-1] + a.t_fire_s)
+            if abs(gap - TICK_S) > 0.5 * TICK_S:
+                chained = False
+                break
+    if not chained:
+        return [run_model(e, params, topology, synchronizer) for e in tests]
+    first = tests[0].commands
+    assert first is not None
+    rig = _ReplayRig(params, first.start_rpm, topology, synchronizer)
+    return [rig.run(e) for e in tests]
+
+
+class _ReplayRig:
+    """A Plant behind the simulated drive and valve, fed the bench's recorded commands."""
+
+    def __init__(self, params: Params, start_rpm: float, topology: str, synchronizer: str) -> None:
+        plant = Plant(
+            params, gear=1, motor_rpm=start_rpm, topology=topology, synchronizer=synchronizer
+        )
+        self.hw = SimHardware(plant, tick_s=TICK_S)
+        self.motor = SimMotorSpeedController(self.hw, ramp_rpm_per_s=DRIVE_RAMP_RPM_PER_S)
+        self.valve = SimPneumaticValve(self.hw)
+        self.motor.enable()
+        self._last_valve = math.nan
+
+    def run(
+        self, eng: Engagement, lock_tolerance_rpm: float = 3.0, lock_confirm_s: float = 0.02
+    ) -> ModelRun:
+        c = eng.commands
+        assert c is not None
+        hw, motor, valve = self.hw, self.motor, self.valve
+        n = c.t_s.size
+        t = np.empty(n)
+        torque = np.empty(n)
+        out = np.empty(n)
+        mot = np.empty(n)
+        for i in range(n):
+            # The bench records the commands in force when it reads the sensors, before it
+            # decides the tick's new ones: the command applied over tick i is sample i + 1.
+            j = min(i + 1, n - 1)
+            motor.set_speed_rpm(float(c.motor_setpoint_rpm[j]))
+            vc = float(c.valve[j])
+            if vc != self._last_valve:
+                self._last_valve = vc
+                (valve.engage if vc > 0.5 else valve.release if vc < -0.5 else valve.vent)()
+            hw.tick()
+            o = hw.out
+            t[i] = c.t_s[i] + TICK_S
+            torque[i] = o.sensor_torque_nm
+            out[i] = o.encoder_rad_s * RPM
+            mot[i] = o.motor_rad_s * RPM
+        trace = Trace(t, torque, t, out, mot)
+        response = eng.valve_response_s if math.isfinite(eng.valve_response_s) else 0.0
+        lock = detected_lock_s(trace, response, lock_tolerance_rpm, lock_confirm_s)
+        m = (t >= 0.0) & (t <= (lock if math.isfinite(lock) else t[-1]) + AFTER_LOCK_S)
+        peak = float(np.max(np.abs(torque[m]))) if m.any() else math.nan
+        return ModelRun(trace, math.isfinite(lock), peak, lock)
+
+
 def replay_engagement(
     eng: Engagement,
     params: Params,
@@ -341,40 +422,8 @@ def replay_engagement(
     """
     c = eng.commands
     assert c is not None
-    plant = Plant(
-        params, gear=1, motor_rpm=c.start_rpm, topology=topology, synchronizer=synchronizer
-    )
-    hw = SimHardware(plant, tick_s=TICK_S)
-    motor = SimMotorSpeedController(hw, ramp_rpm_per_s=DRIVE_RAMP_RPM_PER_S)
-    valve = SimPneumaticValve(hw)
-    motor.enable()
-    n = c.t_s.size
-    t = np.empty(n)
-    torque = np.empty(n)
-    out = np.empty(n)
-    mot = np.empty(n)
-    last_valve = math.nan
-    for i in range(n):
-        # The bench records the commands in force when it reads the sensors, before it
-        # decides the tick's new ones: the command applied over tick i is sample i + 1.
-        j = min(i + 1, n - 1)
-        motor.set_speed_rpm(float(c.motor_setpoint_rpm[j]))
-        vc = float(c.valve[j])
-        if vc != last_valve:
-            last_valve = vc
-            (valve.engage if vc > 0.5 else valve.release if vc < -0.5 else valve.vent)()
-        hw.tick()
-        o = hw.out
-        t[i] = c.t_s[i] + TICK_S
-        torque[i] = o.sensor_torque_nm
-        out[i] = o.encoder_rad_s * RPM
-        mot[i] = o.motor_rad_s * RPM
-    trace = Trace(t, torque, t, out, mot)
-    response = eng.valve_response_s if math.isfinite(eng.valve_response_s) else 0.0
-    lock = detected_lock_s(trace, response, lock_tolerance_rpm, lock_confirm_s)
-    m = (t >= 0.0) & (t <= (lock if math.isfinite(lock) else t[-1]) + AFTER_LOCK_S)
-    peak = float(np.max(np.abs(torque[m]))) if m.any() else math.nan
-    return ModelRun(trace, math.isfinite(lock), peak, lock)
+    rig = _ReplayRig(params, c.start_rpm, topology, synchronizer)
+    return rig.run(eng, lock_tolerance_rpm, lock_confirm_s)
 
 
 def detected_lock_s(
@@ -513,8 +562,8 @@ def compare_model(
     topo, sync = topology or topo, synchronizer or sync
     tests = engagements(rec)
     out = Comparison("model", [], [], tests)
-    for i, e in enumerate(tests):
-        mr = run_model(e, params, topo, sync)
+    runs = replay_all(tests, params, topo, sync)
+    for i, (e, mr) in enumerate(zip(tests, runs, strict=True)):
         out.models.append(mr.trace)
         out.engagements.append(
             measure(e, mr.trace, mr.torque_peak_nm, mr.engaging_time_s, mr.engaged, tol)
@@ -650,9 +699,14 @@ def residuals(
     run that does not engage counts as its whole torque missing.
     """
     parts = []
-    for i, e in enumerate(tests):
-        phase = phases[i] if phases is not None else None
-        mr = run_model(e, params, topology, synchronizer, phase)
+    if all(e.commands is not None for e in tests):
+        runs = replay_all(tests, params, topology, synchronizer)
+    else:
+        runs = [
+            run_model(e, params, topology, synchronizer, phases[i] if phases else None)
+            for i, e in enumerate(tests)
+        ]
+    for e, mr in zip(tests, runs, strict=True):
         ok = np.isfinite(e.trace.torque_nm)
         t_all, y_all = e.trace.t_s[ok], e.trace.torque_nm[ok]
         if not t_all.size:

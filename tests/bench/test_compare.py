@@ -28,7 +28,10 @@ cool_down_s = 0.05
 motor_rpm = [500.0]
 dspeed_rpm = [20.0, 35.0, 50.0]
 """
-HIDDEN = {"k_rg": 1240.0, "c_sensor": 0.8}  # the simulated rig's truth; defaults 1000, 0.5
+# The simulated rig's truth (defaults 1000 Nm/rad and 0.5 Nm s/rad). The contact dampings
+# c_sr, c_sg are not used here: they change the sensor torque by far less than its noise
+# (docs/compare.md), so no fit could find them.
+HIDDEN = {"k_rg": 1240.0, "c_coupling_in": 0.7}
 
 
 def _record(folder: Path, name: str, params_toml: str | None = None, seed: int = 0) -> Path:
@@ -80,7 +83,7 @@ def test_compare_models_with_its_own_parameters_not_the_rigs(hidden: Path) -> No
 
 
 def test_fit_recovers_the_hidden_parameters_within_5_percent(hidden: Path, tmp_path: Path) -> None:
-    res = fit(load(hidden), ["rig.k_rg", "rig.c_sensor"], Params())
+    res = fit(load(hidden), ["rig.k_rg", "rig.c_coupling_in"], Params())
     for name, est in zip(res.names, res.estimate, strict=True):
         truth = HIDDEN[name.split(".")[1]]
         assert est == pytest.approx(truth, rel=0.05), (name, est, truth)
@@ -93,7 +96,7 @@ def test_fit_recovers_the_hidden_parameters_within_5_percent(hidden: Path, tmp_p
     out.write_text(res.toml(), encoding="utf-8")
     again = load_params(out)
     assert again.rig.k_rg == pytest.approx(res.estimate[0])
-    assert again.rig.c_sensor == pytest.approx(res.estimate[1])
+    assert again.rig.c_coupling_in == pytest.approx(res.estimate[1])
 
 
 def test_test_against_test_pairs_by_condition(plain: Path, tmp_path: Path) -> None:
