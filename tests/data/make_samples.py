@@ -1,0 +1,64 @@
+"""Make the sample recordings shipped in recordings/samples/ (run from the repository root).
+
+    python -m tests.data.make_samples
+
+Three short runs on the simulated rig, so that `info`, `view`, `replay`, `export` and
+`compare` can be tried on a fresh install:
+- engagements-500rpm.mcap: three engagements at 500 rpm, 20/35/50 rpm, default model;
+- hidden-parameters.mcap: the same on a rig whose prototype spring and first coupling
+  differ from the model's defaults (rig.k_rg 1240, rig.c_coupling_in 0.7), for
+  `compare --fit rig.k_rg,rig.c_coupling_in`;
+- tripped.mcap: a run that trips on a low shaft-torque limit and ends in the safe state.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from bench import rig as rigs
+from bench.run import run_sequence
+
+OUT = Path(__file__).resolve().parents[2] / "recordings" / "samples"
+SEQ = """
+[sequence]
+name = "{name}"
+description = "sample recording (tests/data/make_samples.py)"
+[steps]
+stable_settle_s = 0.1
+hold_s = 0.3
+cool_down_s = 0.05
+[[sweep]]
+motor_rpm = [500.0]
+dspeed_rpm = [20.0, 35.0, 50.0]
+{extra}
+"""
+
+
+def make(name: str, extra: str = "", params: str | None = None) -> Path:
+    """Record one sample (replacing an older one)."""
+    out = OUT / f"{name}.mcap"
+    for p in (out, out.with_suffix(".csv")):
+        p.unlink(missing_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        (d / "seq.toml").write_text(SEQ.format(name=name, extra=extra), encoding="utf-8")
+        text, _ = rigs.resolve("sim")
+        if params is not None:
+            (d / "hidden.toml").write_text(params, encoding="utf-8")
+            text = text.replace("[plant]\n", '[plant]\nparams = "hidden.toml"\n')
+        (d / "rig.toml").write_text(text, encoding="utf-8")
+        res = run_sequence(d / "seq.toml", d / "rig.toml", out=out)
+    print(f"{out}: {res.outcome.status.state.value}, {len(res.outcome.rows)} rows")
+    return out
+
+
+def main() -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    make("engagements-500rpm")
+    make("hidden-parameters", params="[rig]\nk_rg = 1240.0\nc_coupling_in = 0.7\n")
+    make("tripped", extra="[limits.shaft_torque_nm]\nwarning = 26.0\nalarm = 28.0\ntrip = 30.0\n")
+
+
+if __name__ == "__main__":
+    main()
