@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 
 from calibration.transfer import LinearCalibration
@@ -80,11 +82,23 @@ def test_samples_arrive_timestamped_on_the_bench_clock(link: Link) -> None:
     ts = IoTorqueSensor(link.unit, LinearCalibration(), link.hw.now_ns)
     enc = IoEncoder(link.unit, link.hw.now_ns)
     _ticks(link, 20)
-    b = ts.read()
-    e = enc.read()
-    assert len(b) == 200 and len(e) == 20
-    assert b.t_ns[-1] == link.hw.t_ns and e.t_ns[-1] == link.hw.t_ns
-    assert (b.t_ns[1:] - b.t_ns[:-1] == 100_000).all()
+    # Over the pseudo-terminal the last frames may still be in flight when the ticks end:
+    # a read returns what has arrived, so gather (within a bounded wall time) until all
+    # 20 ticks' samples are in.
+    bt: list[np.ndarray] = []
+    et: list[np.ndarray] = []
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        link.unit.service()
+        bt.append(ts.read().t_ns)
+        et.append(enc.read().t_ns)
+        if sum(map(len, bt)) >= 200 and sum(map(len, et)) >= 20:
+            break
+        time.sleep(0.002)
+    b_t, e_t = np.concatenate(bt), np.concatenate(et)
+    assert len(b_t) == 200 and len(e_t) == 20
+    assert b_t[-1] == link.hw.t_ns and e_t[-1] == link.hw.t_ns
+    assert (b_t[1:] - b_t[:-1] == 100_000).all()
     assert ts.health().ok and enc.health().ok
 
 
