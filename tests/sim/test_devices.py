@@ -62,11 +62,19 @@ def test_valve_acts_after_its_delay(rig: rigmod.Rig) -> None:
 
 
 def test_encoder_speed_matches_the_shaft(rig: rigmod.Rig) -> None:
+    values = []
     for _ in range(30):
         run(rig, 0.001)
-        blk = rig.encoder.read()
-    assert len(blk) >= 1 and np.all(blk.values == np.round(blk.values))
+        values.append(rig.encoder.read().values)
     assert rig.hardware is not None
+    # Over a pseudo-terminal the last tick's frame may still be in flight (bounded wait).
+    deadline = time.monotonic() + 2.0
+    while rig.encoder.health().last_t_ns != rig.hardware.t_ns and time.monotonic() < deadline:
+        time.sleep(0.002)
+        rig.service()
+        values.append(rig.encoder.read().values)
+    counts = np.concatenate(values)
+    assert len(counts) >= 30 and np.all(counts == np.round(counts))
     shaft_rpm = rig.hardware.out.encoder_rad_s * 30 / np.pi
     assert rig.encoder.speed_rpm == pytest.approx(shaft_rpm, abs=5)
     assert rig.encoder.health().ok
