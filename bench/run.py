@@ -31,6 +31,7 @@ from recordings import (
     RecordingError,
     ResultRow,
     RunState,
+    Sample,
     read,
 )
 
@@ -171,6 +172,7 @@ def run_sequence(
     install_signals: bool = False,
     notify: Callable[[str], None] = lambda _msg: None,
     watchdog_s: float = 0.5,
+    view: bool | str | Path = False,
 ) -> RunResult:
     """Run a sequence on a rig; every ending goes through the sequencer's safe state."""
     try:
@@ -206,7 +208,15 @@ def run_sequence(
         notify(f"warning: {cal_warning}")
     recorder: Recorder | None = None
     rows_csv: _CsvRows | None = None
+    live = None
     try:
+        if view:
+            from recordings.rerun_live import LiveView
+
+            try:  # True: a spawned viewer; a path: an .rrd written as the run goes
+                live = LiveView(save=None if view is True else Path(view))
+            except RecordingError as exc:
+                raise RunInputError(f"--view: {exc}") from None
         if path is not None:
             recorder = Recorder(path, _metadata(the_rig, seq, source, resumed_from)).start()
             recorder.attach("rig.toml", text.encode("utf-8"), "application/toml")
@@ -226,11 +236,17 @@ def run_sequence(
             if on_row is not None:
                 on_row(row)
 
+        listeners = [x for x in (recorder, live) if x is not None]
+
+        def emit(sample: Sample) -> None:
+            for listen in listeners:
+                listen(sample)
+
         sq = Sequencer(
             the_rig,
             seq,
             conditions=conditions,
-            emit=recorder,
+            emit=emit if len(listeners) > 1 else (listeners[0] if listeners else None),
             on_row=row_out,
             on_tick=on_tick,
             watchdog_s=watchdog_s,
@@ -254,6 +270,8 @@ def run_sequence(
     finally:
         if rows_csv is not None:
             rows_csv.close()
+        if live is not None:
+            live.close()
         the_rig.close()
     return RunResult(outcome, path, rows_csv.path if rows_csv else None, conditions, seq)
 

@@ -123,6 +123,13 @@ def register(app: typer.Typer) -> None:
                 help="Pace the simulated rig to the wall clock and report deadline misses.",
             ),
         ] = False,
+        view: Annotated[
+            bool,
+            typer.Option(
+                "--view",
+                help='Stream the run live to a spawned Rerun viewer (pip install ".[viewer]").',
+            ),
+        ] = False,
     ) -> None:
         """Run a bench sequence of synchronizer engagements and record it.
 
@@ -173,6 +180,7 @@ def register(app: typer.Typer) -> None:
                 on_start=on_start,  # type: ignore[arg-type]
                 on_tick=on_tick,
                 install_signals=True,
+                view=view,
                 notify=lambda m: console.print(f"[yellow]{m}[/]", soft_wrap=True),
             )
         except RunInputError as exc:

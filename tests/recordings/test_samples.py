@@ -16,3 +16,28 @@ def test_the_samples_read_with_their_status() -> None:
     assert tripped.status.state is RunState.tripped
     assert "shaft_torque_nm" in tripped.status.reason
     assert {"rig.toml", "sequence.toml"} <= set(ok.attachments)
+
+
+def test_a_live_view_of_a_run_holds_its_signals_events_and_results(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # The live listener, with an .rrd file as the sink instead of a spawned viewer.
+    from rerun.chunk import RrdReader
+
+    from bench.run import run_sequence
+
+    seq = tmp_path / "s.toml"
+    seq.write_text(
+        '[sequence]\nname = "v"\n[steps]\nstable_settle_s = 0.1\nhold_s = 0.1\n'
+        "cool_down_s = 0.05\n[[sweep]]\nmotor_rpm = [500.0]\ndspeed_rpm = [35.0]\n",
+        encoding="utf-8",
+    )
+    rrd = tmp_path / "live.rrd"
+    res = run_sequence(seq, "sim", record=False, view=rrd)
+    assert res.outcome.status.state is RunState.completed
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    entities = set(rows)
+    assert {"/torques/torque_nm", "/speeds/motor_speed_rpm", "/log"} <= entities
+    assert any(e.startswith("/results/values/") for e in entities)
+    assert rows["/speeds/motor_speed_rpm"] == round(res.outcome.bench_s * 1000) + 1
