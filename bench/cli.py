@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from bench.term import error_text
 from sim import ParameterError, Params, Result, Scenario, load_params, simulate
 from sim.params import override
 
@@ -59,7 +60,7 @@ def main() -> None:
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[bold red]error:[/] {msg}")
+    console.print(error_text(msg))
     raise typer.Exit(2)
 
 

@@ -20,6 +20,7 @@ from bench.compare import (
     fit,
     load,
 )
+from bench.term import error_text
 from sim import ParameterError, load_params
 
 
@@ -146,7 +147,7 @@ def register(app: typer.Typer) -> None:
                 fitted = None
                 result = compare_model(rec, params, tol)
         except (CompareError, ParameterError) as exc:
-            err.print(f"[bold red]error:[/] {exc}")
+            err.print(error_text(exc))
             raise typer.Exit(2) from None
         if as_json:
             data = result.to_dict()
@@ -195,6 +196,6 @@ def register(app: typer.Typer) -> None:
                 rerun_comparison(result, rerun)
                 err.print(f"Rerun file written to {rerun}")
         except OSError as exc:
-            err.print(f"[bold red]error:[/] cannot write {exc.filename}: {exc.strerror}")
+            err.print(error_text(f"cannot write {exc.filename}: {exc.strerror}"))
             raise typer.Exit(2) from None
         raise typer.Exit(0 if all(m.passed for m in result.engagements) else 1)

@@ -13,6 +13,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from bench.term import error_text
 from recordings import Recording, RecordingError, read, recover
 from recordings.recover import default_output
 
@@ -28,7 +29,7 @@ class ExportFormat(StrEnum):
 
 
 def _fail(msg: str) -> NoReturn:
-    console.print(f"[bold red]error:[/] {msg}", highlight=False)
+    console.print(error_text(msg), highlight=False)
     raise typer.Exit(2)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import time
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -63,6 +64,7 @@ from sim.params import load_params
 from sim.simulate import Plant
 
 SHIPPED = ("sim", "emulated")
+_LOCKSTEP_WAIT_S = 0.25
 BackendName = Literal["sim", "emulated", "hardware"]
 
 
@@ -249,8 +251,26 @@ class Rig:
         """Keep the links alive (I/O-unit heartbeat, CAN input); call once per tick."""
         if self.io_unit is not None:
             self.io_unit.service()
+            if self.hardware is not None:
+                self._lockstep(self.io_unit, self.hardware)
         for fn in self._services:
             fn()
+
+    @staticmethod
+    def _lockstep(unit: IoUnit, hw: SimHardware) -> None:
+        """Emulated rig: wait (bounded, wall time) for the tick's frames over the pty.
+
+        The virtual clock runs many times faster than real time, so a few milliseconds of
+        pseudo-terminal latency on a busy machine would look like tens of milliseconds of
+        stale telemetry in bench time. On the emulated rig the host therefore waits for
+        the unit's sample of the tick it is at, as real hardware would have delivered it
+        within the tick; a frame that never comes still shows as stale data.
+        """
+        deadline = time.monotonic() + _LOCKSTEP_WAIT_S
+        target = hw.t_ns - hw.tick_ns  # the sample the unit sent after the last tick
+        while unit.last_counter_ns < target and time.monotonic() < deadline:
+            time.sleep(0.0002)
+            unit.service()
 
     def close(self) -> None:
         """Close drivers, emulators and ports, last opened first."""

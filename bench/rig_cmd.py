@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from bench import rig as rigmod
+from bench.term import error_text
 from drivers.base import ValveState
 from drivers.errors import DeviceError
 
@@ -157,10 +158,10 @@ def register(app: typer.Typer) -> None:
         try:
             r = rigmod.load(rig)
         except rigmod.RigFileError as e:
-            console.print(f"[bold red]error:[/] {e}")
+            console.print(error_text(e))
             raise typer.Exit(2) from None
         except DeviceError as e:
-            console.print(f"[bold red]error:[/] {rig}: {e}")
+            console.print(error_text(f"{rig}: {e}"))
             raise typer.Exit(1) from None
         with r:
             rows = check(r)

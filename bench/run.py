@@ -190,6 +190,18 @@ def run_sequence(
         raise RunInputError(str(exc)) from None
     if realtime:
         cfg = cfg.model_copy(update={"rig": cfg.rig.model_copy(update={"pace": True})})
+    if cfg.motor.backend != "hardware":
+        # Compile the simulated plant now, not at its first use inside the control loop,
+        # where the stall would trip the watchdog (a fresh install compiles for a minute).
+        from sim.kernel import is_cached
+        from sim.simulate import warm_up
+
+        if not is_cached():
+            notify(
+                "compiling the simulation kernel (first run after install only, up to a "
+                "minute or two on a 2-core machine; later runs load it from the cache)"
+            )
+        warm_up()
     path: Path | None = None
     if record:
         path = Path(out) if out is not None else default_path(seq)

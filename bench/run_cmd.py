@@ -24,6 +24,7 @@ from bench.sequencer import (
     EXIT_TRIPPED,
     Sequencer,
 )
+from bench.term import error_text
 from recordings import ResultRow
 
 EXIT_CODES = f"""Exit codes: {EXIT_OK} completed, every engagement passed; {EXIT_FAILED_CRITERIA}
@@ -185,7 +186,7 @@ def register(app: typer.Typer) -> None:
             )
         except RunInputError as exc:
             live.stop()
-            console.print(f"[bold red]error:[/] {exc}")
+            console.print(error_text(exc))
             raise typer.Exit(EXIT_BAD_INPUT) from None
         finally:
             live.stop()

@@ -20,6 +20,7 @@ from rich.table import Table
 
 from bench.study import SHIPPED, StudyFileError, load
 from bench.sweep import SweepError, SweepResult, default_out, run_sweep, sweep_points
+from bench.term import error_text
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
 EPILOG = f"""Exit codes: {EXIT_OK} every point has its row (points whose simulation failed
@@ -30,7 +31,7 @@ console = Console(stderr=True, soft_wrap=True)
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[bold red]error:[/] {msg}")
+    console.print(error_text(msg))
     raise typer.Exit(EXIT_BAD_INPUT)
 
 

@@ -309,3 +309,21 @@ class Plant:
             encoder_rad_s=y[L.W_H] if rig else y[L.W_S],
             shift_force=float(d[L.D_FDIR]),
         )
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every compiled function the Plant calls.
+
+    The first call of a compiled function compiles it; on a fresh install that takes from
+    seconds to a minute. A bench loop must not stall on that in mid-run (its watchdog
+    would trip), so the bench calls this before it starts.
+    """
+    from sim.powertrain import brake_torque
+
+    for topology, synchronizer in (("vehicle", "bilateral"), ("rig", "unilateral")):
+        plant = Plant(motor_rpm=300.0, topology=topology, synchronizer=synchronizer)
+        plant.step(plant.params.numerics.dt_s)
+        y, d, p = plant._y.copy(), plant._d.copy(), plant._p
+        begin_engagement(y, d, p, 0)
+        release(d)
+        brake_torque(0.0, p)

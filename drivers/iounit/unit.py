@@ -90,6 +90,8 @@ class IoUnit:
         self._seq = 0
         self._rx_seq: int | None = None
         self.lost_frames = 0
+        # Bench time of the newest counter sample received (the unit streams one per tick).
+        self.last_counter_ns = -1
         self._crc_seen = 0
         self._crc_run = 0
         self._acks: dict[int, c.Frame] = {}
@@ -249,6 +251,9 @@ class IoUnit:
                 )
                 q = (self._adc if t == c.ADC_BLOCK else self._cnt).setdefault(ch, deque())
                 q.append((t0 + self._offset_ns, per, flags, vals))
+                if t == c.COUNTER_BLOCK and vals:
+                    end = t0 + self._offset_ns + per * (len(vals) - 1)
+                    self.last_counter_ns = max(self.last_counter_ns, end)
             elif t == c.STATUS:
                 ut, do, di, wd, ef, dac = c.STATUS_FMT.unpack(f.payload)
                 self.status = UnitStatus(ut + self._offset_ns, do, di, wd, ef, dac)
