@@ -10,5 +10,6 @@ from bench.term import error_text
 def test_error_text_keeps_brackets() -> None:
     con = Console(record=True, width=200)
     con.print(error_text('Rerun is not installed: pip install "harpoon-bench[viewer]"'))
-    assert 'pip install "harpoon-bench[viewer]"' in con.export_text()
-    assert con.export_text().startswith("error:")
+    text = con.export_text()
+    assert 'pip install "harpoon-bench[viewer]"' in text
+    assert text.startswith("error:")
