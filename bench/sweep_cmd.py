@@ -77,6 +77,7 @@ def register(app: typer.Typer) -> None:
             typer.Argument(
                 help="Study file (TOML, docs/studies.md) or a shipped study: " + ", ".join(SHIPPED),
                 show_default=False,
+                metavar="STUDY",
             ),
         ],
         out: Annotated[
