@@ -66,6 +66,19 @@ def main() -> None:
         "pool_speedup": round(pooln["points_per_s"] / serial["points_per_s"], 2),
         "pool_table_identical": pooln["table"] == serial["table"],
     }
+    # The issue states its target in Table 9.3-type engagements of about 0.3 s simulated;
+    # a point here simulates the whole shift. Measure how long that is, and convert.
+    from sim import Scenario, simulate
+
+    per_point_s = float(simulate(Scenario(gears=(2, 1), motor_rpm=1500.0, restore=False)).t[-1])
+    sim_rate = serial["points_per_s"] * per_point_s
+    print(
+        f"one point simulates {per_point_s:.2f} s: {sim_rate:.0f} simulated s per wall s on one "
+        f"core = {sim_rate / 0.3:.0f} engagements of 0.3 s per second per core (target 100)"
+    )
+    out["simulated_s_per_point"] = round(per_point_s, 3)
+    out["serial_simulated_s_per_s"] = round(sim_rate, 1)
+    out["engagements_0_3s_per_s_per_core"] = round(sim_rate / 0.3, 1)
     try:
         import distributed  # noqa: F401
     except ImportError:
