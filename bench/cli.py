@@ -368,7 +368,13 @@ def save_channels(result: Result, path: Path) -> None:
     """Write every channel to CSV (header with units) or NPZ."""
     names = list(result.channels)
     if path.suffix.lower() == ".npz":
-        np.savez_compressed(path, **result.channels)  # type: ignore[arg-type]
+        # With each shift's (rig: engagement's) timing and figures, so that `compare
+        # RUN.mcap --against FILE.npz` can line a recording up with it.
+        shifts = {
+            f"shift_{k}": np.array([getattr(s, k) for s in result.shifts], dtype=np.float64)
+            for k in ("engage_start_s", "lock_s", "torque_peak_nm", "dspeed_rpm")
+        }
+        np.savez_compressed(path, **result.channels, **shifts)  # type: ignore[arg-type]
         return
     header = ",".join(f"{n} [{result.units[n]}]" for n in names)
     data = np.column_stack([result.channels[n] for n in names])

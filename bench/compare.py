@@ -594,6 +594,63 @@ def compare_recordings(
     return out
 
 
+def load_saved_simulation(path: Path) -> list[tuple[float, ModelRun]]:
+    """The engagements of `harpoon-bench simulate --topology rig --out FILE.npz`.
+
+    Each as (speed difference at firing in rpm, its run), time from the fire command, its
+    engaging time measured by the bench's detector as for a model run.
+    """
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise CompareError(f"{path}: not a saved simulation (.npz): {exc}") from None
+    need = {"t", "t_sensor", "w_brake", "w_motor", "shift_engage_start_s", "shift_dspeed_rpm"}
+    missing = need - set(data)
+    if missing:
+        raise CompareError(
+            f"{path}: not a saved rig simulation (missing {', '.join(sorted(missing))}); save "
+            "one with harpoon-bench simulate --topology rig --out FILE.npz"
+        )
+    out = []
+    for fire, dn, peak in zip(
+        data["shift_engage_start_s"], data["shift_dspeed_rpm"], data["shift_torque_peak_nm"],
+        strict=True,
+    ):  # fmt: skip
+        t = data["t"] - fire
+        trace = Trace(t, data["t_sensor"], t, data["w_brake"] * RPM, data["w_motor"] * RPM)
+        lock = detected_lock_s(trace, 0.0, 3.0, 0.02)
+        out.append((float(dn), ModelRun(trace, math.isfinite(lock), float(peak), lock)))
+    return out
+
+
+def compare_saved(
+    rec: Recording, path: Path, tol: Tolerances = Tolerances(), match_pct: float = 10.0
+) -> Comparison:
+    """A recording against a saved simulation: each engagement against the saved one whose
+    speed difference at firing is within match_pct of it."""
+    saved = load_saved_simulation(path)
+    out = Comparison(str(path), [], [], [])
+    for e in engagements(rec):
+        dn = e.dspeed_at_fire_rpm
+        best = min(saved, key=lambda s: abs(s[0] - dn)) if saved else None
+        if best is None or not abs(best[0] - dn) <= match_pct / 100 * abs(dn):
+            continue
+        mr = best[1]
+        out.tests.append(e)
+        out.models.append(mr.trace)
+        out.engagements.append(
+            measure(e, mr.trace, mr.torque_peak_nm, mr.engaging_time_s, mr.engaged, tol)
+        )
+    if not out.engagements:
+        have = ", ".join(f"{s[0]:+.1f}" for s in saved)
+        raise CompareError(
+            f"{path}: no engagement of {rec.path} within {match_pct:g} % of the saved "
+            f"speed difference ({have} rpm)"
+        )
+    return out
+
+
 # --- fitting parameters -------------------------------------------------------------------
 
 

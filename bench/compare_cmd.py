@@ -17,6 +17,7 @@ from bench.compare import (
     Tolerances,
     compare_model,
     compare_recordings,
+    compare_saved,
     fit,
     load,
 )
@@ -70,8 +71,20 @@ def register(app: typer.Typer) -> None:
             Path | None,
             typer.Option(
                 "--against",
-                help="Compare with another recording (test against test, for repeatability) "
-                "instead of the model; engagements are paired by condition.",
+                help="Compare with another recording (test against test, for repeatability; "
+                "engagements paired by condition) or with a saved simulation (.npz from "
+                "simulate --topology rig --out; paired by the speed difference at firing) "
+                "instead of the model.",
+            ),
+        ] = None,
+        brake_current: Annotated[
+            float | None,
+            typer.Option(
+                "--brake-field-current-a",
+                help="The brake's field current during the test (A): a test condition the "
+                "bench does not record (no brake device), so state it [default: the model's, "
+                "rig.brake_field_current_a].",
+                show_default=False,
             ),
         ] = None,
         fit_names: Annotated[
@@ -135,7 +148,12 @@ def register(app: typer.Typer) -> None:
         try:
             rec = load(recording)
             params = load_params(params_file)
-            if against is not None:
+            if brake_current is not None:
+                params = params.replace(rig={"brake_field_current_a": brake_current})
+            if against is not None and against.suffix.lower() == ".npz":
+                result = compare_saved(rec, against, tol)
+                fitted = None
+            elif against is not None:
                 result = compare_recordings(rec, load(against), tol)
                 fitted = None
             elif fit_names:

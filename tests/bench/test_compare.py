@@ -134,3 +134,30 @@ def test_cli_json_plots_and_rerun(plain: Path, tmp_path: Path) -> None:
         "engagement-000.png", "engagement-001.png", "engagement-002.png", "summary.png",
     ]  # fmt: skip
     assert (tmp_path / "c.rrd").stat().st_size > 1000
+
+
+def test_against_a_saved_simulation(plain: Path, tmp_path: Path) -> None:
+    npz = tmp_path / "sim.npz"
+    made = runner.invoke(
+        app,
+        ["simulate", "--topology", "rig", "--synchronizer", "unilateral", "--dspeed-rpm", "35",
+         "--out", str(npz)],
+    )  # fmt: skip
+    assert made.exit_code == 0, made.output
+    res = runner.invoke(app, ["compare", str(plain), "--against", str(npz), "--json"])
+    assert res.exit_code in (0, 1), res.output
+    data = json.loads(res.stdout)
+    assert data["reference"] == str(npz)
+    # Only the 35 rpm engagement is near the saved one's speed difference.
+    assert [m["condition"] for m in data["engagements"]] == [1]
+    m = data["engagements"][0]
+    assert abs(m["peak_err_pct"]) < 25.0 and m["nrmse"] < 0.25
+    res = runner.invoke(app, ["compare", str(plain), "--against", str(tmp_path / "x.npz")])
+    assert res.exit_code == 2
+
+
+def test_the_brake_setting_is_a_stated_condition(plain: Path) -> None:
+    base = runner.invoke(app, ["compare", str(plain), "--json"])
+    heavy = runner.invoke(app, ["compare", str(plain), "--json", "--brake-field-current-a", "0.5"])
+    a, b = json.loads(base.stdout), json.loads(heavy.stdout)
+    assert a["overall"]["mean_nrmse"] < b["overall"]["mean_nrmse"]  # the wrong brake shows
