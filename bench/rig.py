@@ -12,10 +12,8 @@ from __future__ import annotations
 import itertools
 import os
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -24,12 +22,12 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationError,
     field_validator,
     model_validator,
 )
 
 from bench.clock import Clock, VirtualClock, WallClock
+from bench.tomlfile import parse_model, read_text
 from calibration.file import (
     DEFAULT_MAX_AGE_DAYS,
     CalibrationFile,
@@ -488,33 +486,12 @@ BACKENDS: dict[str, Backend] = {
 
 def resolve(rig: str | Path) -> tuple[str, str]:
     """(text, source name) of a rig file path or a shipped rig name."""
-    if isinstance(rig, str) and rig in SHIPPED:
-        ref = resources.files("bench.rigs").joinpath(f"{rig}.toml")
-        return ref.read_text(encoding="utf-8"), f"<shipped rig {rig}>"
-    p = Path(rig)
-    try:
-        return p.read_text(encoding="utf-8"), str(p)
-    except OSError as e:
-        raise RigFileError(
-            f"{p}: cannot read the rig file ({e.strerror}); shipped rigs: {', '.join(SHIPPED)}"
-        ) from e
+    return read_text(rig, package="bench.rigs", shipped=SHIPPED, kind="rig", error=RigFileError)
 
 
 def parse(text: str, source: str) -> RigConfig:
     """Validate a rig file's text; RigFileError names the source and the key."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise RigFileError(f"{source}: not valid TOML: {e}") from e
-    try:
-        return RigConfig.model_validate(data)
-    except ValidationError as e:
-        lines = []
-        for err in e.errors():
-            key = ".".join(str(x) for x in err["loc"]) or "(top level)"
-            msg = err["msg"].removeprefix("Value error, ")
-            lines.append(f"{source}: {key}: {msg}" if err["loc"] else f"{source}: {msg}")
-        raise RigFileError("\n".join(lines)) from None
+    return parse_model(text, source, RigConfig, RigFileError)[0]
 
 
 def load(rig: str | Path) -> Rig:

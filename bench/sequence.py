@@ -12,13 +12,13 @@ from __future__ import annotations
 import itertools
 import math
 import random
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from bench.tomlfile import parse_model, read_text
 
 SHIPPED = ("thesis-rig",)
 DEFAULT = "thesis-rig"
@@ -192,36 +192,14 @@ class Sequence:
 def resolve(sequence: str | Path | None) -> tuple[str, str]:
     """(text, source) of a sequence file path, a shipped name, or the default."""
     name = DEFAULT if sequence is None else sequence
-    if isinstance(name, str) and name in SHIPPED:
-        ref = resources.files("bench.sequences").joinpath(f"{name}.toml")
-        return ref.read_text(encoding="utf-8"), f"<shipped sequence {name}>"
-    p = Path(name)
-    try:
-        return p.read_text(encoding="utf-8"), str(p)
-    except OSError as e:
-        raise SequenceFileError(
-            f"{p}: cannot read the sequence file ({e.strerror}); shipped sequences: "
-            f"{', '.join(SHIPPED)}"
-        ) from e
-    except UnicodeDecodeError:
-        raise SequenceFileError(f"{p}: not a text (UTF-8) file") from None
+    return read_text(
+        name, package="bench.sequences", shipped=SHIPPED, kind="sequence", error=SequenceFileError
+    )
 
 
 def parse(text: str, source: str) -> Sequence:
     """Validate a sequence file's text; SequenceFileError names the source and the key."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise SequenceFileError(f"{source}: not valid TOML: {e}") from e
-    try:
-        spec = SequenceFile.model_validate(data)
-    except ValidationError as e:
-        lines = []
-        for err in e.errors():
-            key = ".".join(str(x) for x in err["loc"]) or "(top level)"
-            msg = err["msg"].removeprefix("Value error, ")
-            lines.append(f"{source}: {key}: {msg}")
-        raise SequenceFileError("\n".join(lines)) from None
+    spec, _ = parse_model(text, source, SequenceFile, SequenceFileError)
     return Sequence(spec, source, text)
 
 

@@ -17,9 +17,7 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
@@ -28,11 +26,11 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationError,
     field_validator,
     model_validator,
 )
 
+from bench.tomlfile import parse_model, read_text
 from sim import ParameterError, Params, Scenario
 from sim import layout as L
 from sim.params import SECTIONS, override
@@ -388,38 +386,20 @@ def build_scenario(spec: StudyFile, values: dict[str, Any], only: str | None = N
 
 def resolve(study: str | Path) -> tuple[str, str]:
     """(text, source) of a study file path or a shipped study's name."""
-    if isinstance(study, str) and study in SHIPPED:
-        ref = resources.files("bench.studies").joinpath(f"{study}.toml")
-        return ref.read_text(encoding="utf-8"), f"<shipped study {study}>"
-    p = Path(study)
-    try:
-        return p.read_text(encoding="utf-8"), str(p)
-    except OSError as e:
-        raise StudyFileError(
-            f"{p}: cannot read the study file ({e.strerror}); shipped studies: {', '.join(SHIPPED)}"
-        ) from e
-    except UnicodeDecodeError:
-        raise StudyFileError(f"{p}: not a text (UTF-8) file") from None
+    return read_text(
+        study, package="bench.studies", shipped=SHIPPED, kind="study", error=StudyFileError
+    )
+
+
+def _label(loc: list[Any], data: dict[str, Any]) -> list[Any]:
+    if len(loc) >= 2 and loc[0] == "factor" and isinstance(loc[1], int):
+        return [f"factor[{loc[1]}]{_factor_label(data, loc[1])}", *loc[2:]]
+    return loc
 
 
 def parse(text: str, source: str) -> Study:
     """Validate a study file's text; StudyFileError names the source and the key."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise StudyFileError(f"{source}: not valid TOML: {e}") from e
-    try:
-        spec = StudyFile.model_validate(data)
-    except ValidationError as e:
-        lines = []
-        for err in e.errors():
-            loc = list(err["loc"])
-            if len(loc) >= 2 and loc[0] == "factor" and isinstance(loc[1], int):
-                loc = [f"factor[{loc[1]}]{_factor_label(data, loc[1])}", *loc[2:]]
-            key = ".".join(str(x) for x in loc) or "(top level)"
-            msg = err["msg"].removeprefix("Value error, ")
-            lines.append(f"{source}: {key}: {msg}")
-        raise StudyFileError("\n".join(lines)) from None
+    spec, _ = parse_model(text, source, StudyFile, StudyFileError, _label)
     return Study(spec, source, text)
 
 
