@@ -10,6 +10,7 @@ offline run of the same samples give the same points.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -149,10 +150,10 @@ def run_procedure(
     """Run the dead-weight steps; return the settled points and the raw stream with marks.
 
     A step ends once the signal has been settled (every ``window_s`` window within
-    ``std_threshold_v``) for ``hold_s`` (default two windows), or after ``max_wait_s`` of
+    ``std_threshold_v``) for ``hold_s`` (default three windows), or after ``max_wait_s`` of
     sensor time; unsettled steps come back as rejected, with the reason.
     """
-    hold = 2 * window_s if hold_s is None else hold_s
+    hold = 3 * window_s if hold_s is None else hold_s
     ts: list[FloatArray] = []
     vs: list[FloatArray] = []
     steps: list[Step] = []
@@ -216,11 +217,32 @@ def _collect(
             window_s=window_s,
             std_threshold_v=threshold,
         )
-        if res.points and elapsed - res.settle_time_s[0] >= hold_s:
+        if (
+            res.points
+            and elapsed - res.settle_time_s[0] >= hold_s
+            and _no_drift(seg_t, seg_v, window_s)
+        ):
             break
     if not t_parts:
         return np.zeros(0), np.zeros(0)
     return np.concatenate(t_parts), np.concatenate(v_parts)
+
+
+def _no_drift(t: FloatArray, v: FloatArray, window_s: float) -> bool:
+    """Whether the last window has stopped moving: its two halves agree within noise.
+
+    A std below the threshold is not enough on its own: the tail of a ring-down (or of a
+    creeping load) can sit well inside it yet bias the window's mean by more than the
+    fit's own uncertainty. So the step also waits until the halves' means differ by less
+    than three standard errors of that difference.
+    """
+    last = v[t >= t[-1] - window_s]
+    n = last.size // 2
+    if n < 2:
+        return True
+    a, b = last[:n], last[-n:]
+    se = math.sqrt(a.var(ddof=1) / n + b.var(ddof=1) / n)
+    return abs(a.mean() - b.mean()) <= 3.0 * se
 
 
 def loads_from(masses: Iterable[float], series: Series = "loading") -> list[Load]:

@@ -293,3 +293,30 @@ def test_live_bad_input_exits_2_and_writes_nothing(
     assert res.exit_code == 2, res.output
     assert message in " ".join(res.output.split())
     assert not list(tmp_path.glob("*.json"))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="not met: 6-7 of 10 seeded live calibrations fall within 2 u of the hidden "
+    "gain and zero (about 9 expected); the cause is open (not the ring-down tail)",
+)
+def test_live_recovery_covers_the_hidden_values_at_the_stated_rate(tmp_path: Path) -> None:
+    # The reported uncertainty is a statistical claim (k = 2: about 95 %, about 90 % with
+    # the 5 degrees of freedom of 7 points), so it is checked as one: over ten seeds and
+    # other hidden values, at least eight of ten recover both gain and zero within 2 u.
+    hits = 0
+    for seed in range(10):
+        gain, zero = 24.0 + 0.2 * seed, 1.9 + 0.02 * seed
+        text = HIDDEN_RIG.format(cal="").replace(f"= {HIDDEN_GAIN}\n", f"= {gain}\n")
+        text = text.replace(f"= {HIDDEN_ZERO}\n", f"= {zero}\n").replace(
+            'name = "hidden"', f'name = "hidden"\nseed = {seed}'
+        )
+        rig = tmp_path / f"h{seed}.toml"
+        rig.write_text(text, encoding="utf-8")
+        res = runner.invoke(app, ["calibrate", "live", "--rig", str(rig), "--json", "--no-write"])
+        assert res.exit_code == 0, res.output
+        data = json.loads(res.stdout)
+        ok_gain = abs(data["coefficients"][1] - gain) <= 2 * data["u_coefficients"][1]
+        ok_zero = abs(data["zero_v"] - zero) <= 2 * data["u_zero_v"]
+        hits += ok_gain and ok_zero
+    assert hits >= 8, hits
