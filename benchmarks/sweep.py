@@ -34,8 +34,25 @@ def study_text(per_gear: int) -> str:
     return text.replace("steps = 5", f"steps = {per_gear}")
 
 
-def timed(label: str, per_gear: int, **kw) -> dict:
+def timed(label: str, per_gear: int, pool: bool = False, **kw) -> dict:
     study = parse(study_text(per_gear), "<benchmark>")
+    if pool:
+        # A pool of one worker process (the sweep itself runs one worker in-process), so
+        # that the pool's 1 -> N scaling is measured with the same start-up on both sides.
+        import bench.sweep as sweep_mod
+
+        orig = sweep_mod.LocalEngine.__init__
+
+        def one_worker_pool(self, study, workers):  # type: ignore[no-untyped-def]
+            orig(self, study, 2)
+            self._pool._max_workers = 1  # type: ignore[union-attr]  # before any task
+            self.workers = 1
+
+        sweep_mod.LocalEngine.__init__ = one_worker_pool  # type: ignore[method-assign]
+        try:
+            return timed(label, per_gear, **kw)
+        finally:
+            sweep_mod.LocalEngine.__init__ = orig  # type: ignore[method-assign]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         res = run_sweep(study, Path(tmp) / "out", plots=False, **kw)
@@ -54,6 +71,7 @@ def main() -> None:
     n = args.workers
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, workers {n}")
     serial = timed("this process", args.points_per_gear, workers=1)
+    pool1 = timed("process pool, 1 worker", args.points_per_gear, workers=1, pool=True)
     pooln = timed(f"process pool, {n} workers", args.points_per_gear, workers=n)
     out = {
         "benchmark": "sweep",
@@ -64,6 +82,8 @@ def main() -> None:
         "pool_points_per_s": round(pooln["points_per_s"], 1),
         # Against this process, which has no start-up to pay: a conservative ratio.
         "pool_speedup": round(pooln["points_per_s"] / serial["points_per_s"], 2),
+        "pool_1_points_per_s": round(pool1["points_per_s"], 1),
+        "pool_scaling_1_to_n": round(pooln["points_per_s"] / pool1["points_per_s"], 2),
         "pool_table_identical": pooln["table"] == serial["table"],
     }
     # The issue states its target in Table 9.3-type engagements of about 0.3 s simulated;
