@@ -855,6 +855,14 @@ def fit(
     est = np.exp(sol.x)
     m, n = sol.fun.size, sol.x.size
     s2 = 2.0 * sol.cost / max(m - n, 1)
+    # The residuals are samples of smooth signals, not independent: neighbours share
+    # most of their error. Counting them as independent would make the intervals far too
+    # narrow, so the variance is scaled by m / m_eff, m_eff from the lag-1 autocorrelation
+    # (m_eff = m (1 - rho) / (1 + rho), the AR(1) effective sample size).
+    r = sol.fun
+    rho = float(np.corrcoef(r[:-1], r[1:])[0, 1]) if m > 3 and np.std(r) > 0 else 0.0
+    rho = min(max(rho, 0.0), 0.999)
+    s2 *= (1.0 + rho) / (1.0 - rho)
     try:
         cov_z = s2 * np.linalg.inv(sol.jac.T @ sol.jac)
         ci = 1.96 * np.sqrt(np.clip(np.diag(cov_z), 0.0, None)) * est  # delta method: d x = x d z
