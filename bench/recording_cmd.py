@@ -103,15 +103,48 @@ def replay_cmd(
     rerun: Annotated[
         bool, typer.Option("--rerun", help="Show the recording in a spawned Rerun viewer.")
     ] = False,
+    redetect_: Annotated[
+        bool,
+        typer.Option(
+            "--redetect",
+            help="Serve the recording back through the driver interfaces and run the "
+            "sequencer's engagement detection on it again; print recorded against re-detected.",
+        ),
+    ] = False,
 ) -> None:
     """Print a summary of a run: conditions, status, result table (or show it in Rerun)."""
     rec = _load(run)
+    if redetect_:
+        _print_redetect(rec)
+        return
     if as_json:
         typer.echo(json.dumps(rec.summary(), indent=2))
     else:
         _print_replay(rec)
     if rerun:
         _view(rec, None)
+
+
+def _print_redetect(rec: Recording) -> None:
+    from bench.redetect import redetect
+
+    try:
+        found = redetect(rec)
+    except RecordingError as exc:
+        _fail(str(exc))
+    t = Table(title=f"{rec.path}: engagement detection re-run on the replayed devices")
+    for col in ("condition", "peak recorded", "peak again", "t_eng recorded", "t_eng again"):
+        t.add_column(col, justify="right")
+    for r in found:
+        d = r.detection
+        t.add_row(
+            str(r.condition),
+            f"{r.recorded_peak_nm:.3f} Nm",
+            f"{d.torque_peak_nm:.3f} Nm",
+            f"{r.recorded_time_s * 1e3:.0f} ms",
+            f"{d.engaging_time_s * 1e3:.0f} ms",
+        )
+    Console().print(t)
 
 
 def _print_replay(rec: Recording) -> None:
