@@ -98,10 +98,13 @@ def main() -> None:
             from recordings.rerun_export import export_rrd
 
             t = time.perf_counter()
+            export_rrd(rec, Path(d) / "cold.rrd")  # the first call also starts Rerun's runtime
+            rrd_cold_s: float | None = time.perf_counter() - t
+            t = time.perf_counter()
             export_rrd(rec, Path(d) / "run.rrd")
             rrd_s: float | None = time.perf_counter() - t
         except ImportError:
-            rrd_s = None
+            rrd_s = rrd_cold_s = None
     result = {
         "seconds_of_data": args.seconds,
         "channels": args.channels,
@@ -114,6 +117,7 @@ def main() -> None:
         "write_vs_np_save_cpu_ratio": write_cpu / base_cpu,
         "read_samples_per_s": samples / read_s,
         "rrd_samples_per_s": None if rrd_s is None else samples / rrd_s,
+        "rrd_first_call_samples_per_s": None if rrd_cold_s is None else samples / rrd_cold_s,
         "bytes_per_sample": size / samples,
     }
     print(f"{samples} samples ({args.channels} x {args.rate_hz} Hz x {args.seconds:g} s)")
@@ -123,8 +127,11 @@ def main() -> None:
         f"np.save of the same arrays {base_cpu:.3f} s CPU ({write_cpu / base_cpu:.0f}x)"
     )
     print(f"read: {samples / read_s / 1e6:.2f} M samples/s (target >= 5)")
-    if rrd_s is not None:
-        print(f"mcap -> rrd: {samples / rrd_s / 1e6:.2f} M samples/s (target >= 5)")
+    if rrd_s is not None and rrd_cold_s is not None:
+        print(
+            f"mcap -> rrd: {samples / rrd_s / 1e6:.2f} M samples/s (target >= 5); the first "
+            f"call of the process, starting Rerun's runtime: {samples / rrd_cold_s / 1e6:.2f}"
+        )
     print(f"file: {size / samples:.2f} bytes per sample (16 raw)")
     print(json.dumps(result))
 
