@@ -387,7 +387,12 @@ def build_scenario(spec: StudyFile, values: dict[str, Any], only: str | None = N
 def resolve(study: str | Path) -> tuple[str, str]:
     """(text, source) of a study file path or a shipped study's name."""
     return read_text(
-        study, package="bench.studies", shipped=SHIPPED, kind="study", error=StudyFileError
+        study,
+        package="bench.studies",
+        shipped=SHIPPED,
+        kind="study",
+        kinds="studies",
+        error=StudyFileError,
     )
 
 

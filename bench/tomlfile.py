@@ -25,6 +25,7 @@ def read_text(
     shipped: Sequence[str],
     kind: str,
     error: type[ValueError],
+    kinds: str | None = None,
 ) -> tuple[str, str]:
     """(text, source) of a file path or a shipped file's name; `error` if it cannot be read."""
     if isinstance(name, str) and name in shipped:
@@ -35,7 +36,7 @@ def read_text(
         return p.read_text(encoding="utf-8"), str(p)
     except OSError as e:
         raise error(
-            f"{p}: cannot read the {kind} file ({e.strerror}); shipped {kind}s: "
+            f"{p}: cannot read the {kind} file ({e.strerror}); shipped {kinds or kind + 's'}: "
             f"{', '.join(shipped)}"
         ) from e
     except UnicodeDecodeError:
