@@ -297,8 +297,9 @@ def test_live_bad_input_exits_2_and_writes_nothing(
 
 @pytest.mark.xfail(
     strict=True,
-    reason="not met: 6-7 of 10 seeded live calibrations fall within 2 u of the hidden "
-    "gain and zero (about 9 expected); the cause is open (not the ring-down tail)",
+    reason="not met: 6-7 of 10 seeded live calibrations fall within 2 u of both hidden "
+    "values; per point the errors are the noise's (2e-5 V), but with 7 points (5 dof) the "
+    "fit's s, and so u, is itself uncertain, and k = 2 covers ~90 % per coefficient",
 )
 def test_live_recovery_covers_the_hidden_values_at_the_stated_rate(tmp_path: Path) -> None:
     # The reported uncertainty is a statistical claim (k = 2: about 95 %, about 90 % with
