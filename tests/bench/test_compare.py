@@ -161,3 +161,26 @@ def test_the_brake_setting_is_a_stated_condition(plain: Path) -> None:
     heavy = runner.invoke(app, ["compare", str(plain), "--json", "--brake-field-current-a", "0.5"])
     a, b = json.loads(base.stdout), json.loads(heavy.stdout)
     assert a["overall"]["mean_nrmse"] < b["overall"]["mean_nrmse"]  # the wrong brake shows
+
+
+def test_which_parameters_the_sensor_torque_can_tell_apart(plain: Path) -> None:
+    # docs/compare.md: +20 % on the contact dampings leaves the fit's cost where it is;
+    # the prototype's spring and the couplings move it by far more than the noise.
+    from bench.compare import engagements, residuals, with_values
+
+    tests = engagements(load(plain))
+
+    def cost(name: str | None) -> float:
+        p = Params()
+        if name is not None:
+            sec, fld = name.split(".")
+            v = getattr(getattr(p, sec), fld)
+            p = with_values(p, [name], [1.2 * (v[0] if isinstance(v, tuple) else v)])
+        r = residuals(tests, p, "rig", "unilateral")
+        return 0.5 * float(r @ r)
+
+    base = cost(None)
+    for blind in ("synchronizer.c_sr", "synchronizer.c_sg", "synchronizer.c_rg"):
+        assert cost(blind) < 1.05 * base, blind
+    for seen in ("rig.k_rg", "rig.c_coupling_in", "rig.k_sensor"):
+        assert cost(seen) > 2.0 * base, seen
