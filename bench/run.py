@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import signal
+import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -34,6 +35,8 @@ from recordings import (
     Sample,
     read,
 )
+
+_SWITCH_INTERVAL_S = 0.05
 
 CSV_FIELDS = (
     "condition",
@@ -265,11 +268,18 @@ def run_sequence(
         )
         if on_start is not None:
             on_start(sq, conditions)
-        if install_signals:
-            with operator_signals(sq, notify):
+        # The control loop and the recorder's thread share the GIL; handing it over every
+        # 5 ms (Python's default) costs the loop more than the recorder's work itself.
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(_SWITCH_INTERVAL_S)
+        try:
+            if install_signals:
+                with operator_signals(sq, notify):
+                    outcome = sq.run()
+            else:
                 outcome = sq.run()
-        else:
-            outcome = sq.run()
+        finally:
+            sys.setswitchinterval(switch)
         if recorder is not None:
             recorder.close(outcome.status)
     except BaseException:
