@@ -36,7 +36,11 @@ from drivers.base import ValveState
 from drivers.errors import DeviceError
 from recordings import Event, EventKind, ResultRow, RunState, RunStatus, Sample
 
-_VALVE_CODE = {ValveState.ENGAGE: 1.0, ValveState.RELEASE: -1.0, ValveState.VENT: 0.0}
+_VALVE_CODE: dict[ValveState | None, float] = {
+    ValveState.ENGAGE: 1.0,
+    ValveState.RELEASE: -1.0,
+    ValveState.VENT: 0.0,
+}
 _STANDSTILL_RPM = 5.0
 _VALVE_SAFE_TIMEOUT_S = 1.0  # the pressure switch must show 'release' within this
 
@@ -339,7 +343,7 @@ class Sequencer:
             st.torque_nm,
             self.output_rpm,
             _VALVE_CODE[rig.valve.commanded],
-            _VALVE_CODE.get(self.valve_sensed, math.nan) if self.valve_sensed else math.nan,
+            _VALVE_CODE.get(self.valve_sensed, math.nan),
         ]
         hw = rig.hardware
         if hw is not None:

@@ -112,7 +112,7 @@ def simulate_rig(
     run_for(scenario.settle_s, each=follow)
     mark("fire")
     t_fire = plant.t_s
-    locked = _fire(plant, scenario, rec, every, lambda n: run_n(n))
+    locked = _fire(plant, scenario, every, run_n)
     if not locked:
         left = scenario.engage_timeout_s - (plant.t_s - t_fire)
         locked = left > 0 and run_for(left, lambda: plant._d[L.D_LOCK] > 0.0)
@@ -137,11 +137,7 @@ def simulate_rig(
 
 
 def _fire(
-    plant: Plant,
-    scenario: Scenario,
-    rec: np.ndarray,
-    every: int,
-    advance: Callable[[int], None],
+    plant: Plant, scenario: Scenario, every: int, advance: Callable[[int], None]
 ) -> bool:
     """Fire the valve: after valve_delay_s the force rises to F_a with valve_rise_s.
 
@@ -153,7 +149,6 @@ def _fire(
         plant.command(shift_force=1.0)
         return False
     t0 = plant.t_s
-    dt = every * plant.params.numerics.dt_s
     while True:
         age = plant.t_s - t0
         if age < delay:
@@ -169,7 +164,7 @@ def _fire(
         advance(every)
         if plant._d[L.D_LOCK] > 0.0:
             return True
-        if age > scenario.engage_timeout_s or not math.isfinite(dt):
+        if age > scenario.engage_timeout_s:
             return False
 
 
