@@ -259,6 +259,13 @@ class Sequencer:
                 self.request_stop(
                     RunState.aborted, "operator: interrupt", immediate=True, exit_code=EXIT_ABORTED
                 )
+            elif isinstance(exc, DeviceError):  # a lost link, a refused command: the rig's
+                self.request_stop(
+                    RunState.tripped,
+                    f"device fault: {type(exc).__name__}: {exc}",
+                    immediate=True,
+                    exit_code=EXIT_FAULT,
+                )
             else:
                 self.request_stop(
                     RunState.aborted,

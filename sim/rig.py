@@ -136,9 +136,7 @@ def simulate_rig(
     return res
 
 
-def _fire(
-    plant: Plant, scenario: Scenario, every: int, advance: Callable[[int], None]
-) -> bool:
+def _fire(plant: Plant, scenario: Scenario, every: int, advance: Callable[[int], None]) -> bool:
     """Fire the valve: after valve_delay_s the force rises to F_a with valve_rise_s.
 
     Stepped one sample period at a time while the force changes (a 5 ms tick would be

@@ -103,6 +103,7 @@ class IoUnit:
         self._offset_ns = 0
         self._last_hb_ns: int | None = None
         self._last_rx_wall = time.monotonic()
+        self._trip_reported = False
         self.version: UnitVersion | None = None
         self._closed = False
 
@@ -151,7 +152,24 @@ class IoUnit:
             if not self._pump(wait=False):
                 break
         if time.monotonic() - self._last_rx_wall > self._link_timeout_s:
-            raise LinkLost(self.name, f"nothing from the unit for {self._link_timeout_s:g} s")
+            # Listen before judging: a host that stalled (a slow disk, a busy machine) must
+            # not take its own silence for the unit's; a live unit's stream is waiting.
+            deadline = time.monotonic() + self._timeout_s
+            while not self._pump(wait=True) and time.monotonic() < deadline:
+                pass
+            if time.monotonic() - self._last_rx_wall > self._link_timeout_s:
+                raise LinkLost(self.name, f"nothing from the unit for {self._link_timeout_s:g} s")
+        st = self.status
+        if st is not None and st.watchdog == c.WD_TRIPPED and not self._trip_reported:
+            # Reported once: the run stops on it, and its safe state still needs the link.
+            self._trip_reported = True
+            raise LinkLost(
+                self.name,
+                f"the unit's watchdog tripped (no heartbeat within {self._watchdog_ms} ms): "
+                "it has released the valve and disabled its outputs",
+            )
+        if st is not None and st.watchdog != c.WD_TRIPPED:
+            self._trip_reported = False
 
     def command(self, msg_type: int, payload: bytes) -> c.Frame:
         """Send a command and wait for its ACK; DeviceRejected on an ERROR reply."""
@@ -295,7 +313,20 @@ class IoValve(PneumaticValve):
             state, 0
         )
         mask = (1 << DO_ENGAGE) | (1 << DO_RELEASE)
-        self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(mask, value))
+        try:
+            self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(mask, value))
+        except DeviceRejected as e:
+            # After a watchdog trip the unit holds the valve released itself and refuses
+            # outputs until CLEAR: a release is then already done, anything else is not.
+            held = self._unit.do_state
+            if (
+                e.code == c.E_WATCHDOG
+                and state is ValveState.RELEASE
+                and held is not None
+                and held & mask == value
+            ):
+                return
+            raise
 
     def _sensed(self) -> ValveState | None:
         self._unit.service()

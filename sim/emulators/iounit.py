@@ -132,21 +132,42 @@ class IoUnitEmulator:
                 self._resync = False
 
     def _run(self) -> None:
+        # Between ticks (the host waiting for an ACK does not tick), this thread answers.
         while not self._stop.is_set():
             try:
                 r, _, _ = select.select([self._master], [], [], 0.05)
-                if not r:
-                    continue
-                data = os.read(self._master, 4096)
             except (OSError, ValueError):
                 return
-            for f in self._dec.feed(data):
-                self.received.append(f)
-                if not self.mute:
-                    self._handle(f)
-            if self._dec.crc_errors:
-                self._dec.crc_errors = 0
-                self._send(c.ERROR, c.ERROR_FMT.pack(c.E_CRC, 0, 0))
+            if r and not self._receive():
+                return
+
+    def _receive(self) -> bool:
+        """Take in and act on all the host has sent; False once the terminal is gone.
+
+        Called by the thread and at the start of every tick, both under the hardware's
+        lock (one decoder, one order). Reading at the tick is what firmware does with its
+        UART buffer in the 1 kHz interrupt: a heartbeat the host sent before a tick counts
+        at that tick, however late a busy machine would have woken the thread.
+        """
+        with self.hw.lock:
+            while True:
+                if self._closed:
+                    return False
+                try:
+                    data = os.read(self._master, 4096)
+                except BlockingIOError:
+                    return True
+                except (OSError, ValueError):
+                    return False
+                if not data:
+                    return True
+                for f in self._dec.feed(data):
+                    self.received.append(f)
+                    if not self.mute:
+                        self._handle(f)
+                if self._dec.crc_errors:
+                    self._dec.crc_errors = 0
+                    self._send(c.ERROR, c.ERROR_FMT.pack(c.E_CRC, 0, 0))
 
     def _ack(self, f: c.Frame) -> None:
         self._send(c.ACK, c.ACK_FMT.pack(f.type, f.seq, self._do))
@@ -221,6 +242,7 @@ class IoUnitEmulator:
     # --- the 1 kHz interrupt ----------------------------------------------------------
 
     def _on_tick(self, t_ns: int) -> None:
+        self._receive()
         if self._wd_state == c.WD_ARMED and t_ns - self._last_hb_ns > self._wd_ms * 1_000_000:
             self._wd_state = c.WD_TRIPPED
             self._set_do(SAFE_DO)

@@ -156,6 +156,23 @@ def test_watchdog(tmp_path: Path) -> None:
     _check_safe(res, RunState.tripped, "watchdog: the control loop stalled", EXIT_FAULT)
 
 
+def test_io_unit_watchdog_trip_is_a_device_fault(tmp_path: Path) -> None:
+    # On the emulated rig (real driver, pseudo-terminal): the host stops its heartbeat, the
+    # unit's own watchdog releases the valve; the host must stop the run, not carry on.
+    def silence(s: Sequencer) -> None:
+        s.rig.io_unit.heartbeat = lambda: None  # type: ignore[method-assign, union-attr]
+
+    seq = tmp_path / "seq.toml"
+    seq.write_text(SHORT, encoding="utf-8")
+    res = run_sequence(seq, "emulated", out=tmp_path / "run.mcap", on_tick=_at(1.0, silence))
+    _check_safe(
+        res, RunState.tripped, "device fault: LinkLost: io_unit: the unit's watchdog tripped",
+        EXIT_FAULT,
+    )  # fmt: skip
+    trip = read(res.recording).status.t_ns / 1e9  # type: ignore[arg-type]
+    assert 1.0 + 0.25 <= trip <= 1.0 + 0.25 + 1.0  # watchdog_s after the last heartbeat, then safe
+
+
 def test_a_failed_engagement_is_a_row_and_the_rig_recovers(tmp_path: Path) -> None:
     # The unilateral prototype refuses a slower sleeve: a failed row, then the sequencer
     # re-engages with the sleeve faster and runs the next condition.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -141,8 +142,14 @@ def test_missing_heartbeat_trips_watchdog_to_safe_state(link: Link) -> None:
     for _ in range(400):  # 0.4 s of hardware time, no service(): no heartbeat
         link.hw.tick()
     assert link.sim_valve.commanded == ValveState.RELEASE
-    _ticks(link, 30)  # drain what queued up while nobody read (the rest was an overrun)
+    # The host learns of the trip from the unit's STATUS, once, as a lost link.
+    with pytest.raises(LinkLost, match="watchdog tripped"):
+        _ticks(link, 30)  # drain what queued up while nobody read (the rest was an overrun)
     assert link.unit.status is not None and link.unit.status.watchdog == c.WD_TRIPPED
+    _ticks(link, 5)  # reported once: the safe state that follows still has its link
+    # The unit holds the valve released: the host's release is already done ...
+    IoValve(link.unit).release()
+    # ... but anything else is refused until CLEAR.
     with pytest.raises(DeviceRejected) as e:
         IoValve(link.unit).engage()
     assert e.value.code == c.E_WATCHDOG
@@ -150,3 +157,31 @@ def test_missing_heartbeat_trips_watchdog_to_safe_state(link: Link) -> None:
     link.unit.heartbeat()
     IoValve(link.unit).engage()
     assert link.sim_valve.commanded == ValveState.ENGAGE
+
+
+def test_heartbeat_counts_at_the_next_tick_however_late_the_unit_thread_wakes(
+    link: Link,
+) -> None:
+    # The emulated unit's watchdog runs on bench time, which runs many times faster than
+    # the wall clock. Its tick reads the host's frames itself (as firmware drains its UART
+    # in the interrupt), so a starved reader thread cannot make heartbeats arrive late.
+    link.emu._stop.set()
+    link.emu._thread.join(timeout=2.0)
+    assert not link.emu._thread.is_alive()
+    before = link.sim_valve.commanded
+    _ticks(link, 1000)  # 1 s of bench time, 4 watchdog periods
+    assert link.unit.status is not None and link.unit.status.watchdog == c.WD_ARMED
+    assert link.sim_valve.commanded == before  # never dropped to the safe state
+
+
+def test_host_stall_longer_than_the_link_timeout_is_not_a_lost_link(link: Link) -> None:
+    _ticks(link, 10)
+    time.sleep(0.4)  # the host stalls (a slow disk, a busy machine): link_timeout_s is 0.3
+    # The unit's next frames are a little late on the wire; the host listens before judging.
+    late = threading.Timer(0.05, link.hw.tick)
+    late.start()
+    try:
+        link.unit.service()
+    finally:
+        late.join()
+    assert link.unit.last_counter_ns >= link.hw.t_ns - link.hw.tick_ns
