@@ -38,13 +38,17 @@ def _load(path: Path) -> Recording:
         rec = read(path)
     except RecordingError as exc:
         _fail(str(exc))
+    _warn_unfinished(rec)
+    return rec
+
+
+def _warn_unfinished(rec: Recording) -> None:
     if not rec.finished:
         console.print(
-            f"[yellow]warning:[/] {path} was not finished; showing what it holds "
-            f"(`harpoon-bench recover {path}` writes a finished copy)",
+            f"[yellow]warning:[/] {rec.path} was not finished; showing what it holds "
+            f"(`harpoon-bench recover {rec.path}` writes a finished copy)",
             highlight=False,
         )
-    return rec
 
 
 def info_cmd(
@@ -189,15 +193,24 @@ def view_cmd(
         _fail(f"--save {save}: the extension must be .rrd")
     if save is not None and not save.resolve().parent.is_dir():
         _fail(f"--save {save}: the folder {save.resolve().parent} does not exist")
-    _view(_load(run), save)
+    _view(run, save)
 
 
-def _view(rec: Recording, save: Path | None) -> None:
+def _view(rec: Recording | Path, save: Path | None) -> None:
+    """Write the .rrd (straight from the file for a path, read and written at once) and
+    open the viewer unless ``save`` names the file."""
     from recordings import rerun_export
 
-    target = save if save is not None else rec.path.with_suffix(".rrd")
+    src = rec if isinstance(rec, Path) else rec.path
+    target = save if save is not None else src.with_suffix(".rrd")
+    if target.resolve() == src.resolve():
+        _fail(f"{src}: the .rrd would overwrite the recording itself; give --save FILE.rrd")
     try:
-        rows = rerun_export.export_rrd(rec, target)
+        if isinstance(rec, Path):
+            loaded, rows = rerun_export.convert(rec, target)
+            _warn_unfinished(loaded)
+        else:
+            rows = rerun_export.export_rrd(rec, target)
         console.print(f"{target} written ({sum(rows.values())} rows in {len(rows)} entities)")
         if save is None:
             rerun_export.spawn_viewer(target)

@@ -5,7 +5,10 @@ samples per channel per 1 ms tick) through the Recorder, and reports
 - the CPU time the recording costs, as a share of one core at real time (target < 10 %),
   against a baseline in the same process: np.save of the same arrays at the end of the run;
 - read rate of the file into numpy arrays, and MCAP -> .rrd conversion rate, in samples
-  per second (target >= 5 million);
+  per second (target >= 5 million): the conversion is file to file, as `harpoon-bench view
+  --save` does it (reading included); also the .rrd writing alone from a loaded recording.
+  Each rate is the median of --repeats runs, with the slowest and fastest beside it (the
+  first conversion of a process, which starts Rerun's runtime, is reported apart);
 - file size per sample.
 The last line printed is one JSON object.
 
@@ -19,6 +22,7 @@ import json
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 _HERE = str(Path(__file__).resolve().parent)
@@ -76,12 +80,34 @@ def bench_baseline(path: Path, ticks: list[list[SignalBlock]]) -> float:
     return time.process_time() - cpu0
 
 
+def _timed(n: int, fn: Callable[[], object]) -> list[float]:
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return out
+
+
+def _median(xs: list[float]) -> float:
+    return float(np.median(xs))
+
+
+def _rates(samples: int, secs: list[float]) -> str:
+    """Median rate in M samples/s, with the slowest and fastest run."""
+    return (
+        f"{samples / _median(secs) / 1e6:.2f} (runs {samples / max(secs) / 1e6:.2f} to "
+        f"{samples / min(secs) / 1e6:.2f})"
+    )
+
+
 def main() -> None:
     """Run the benchmark and print the results."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--channels", type=int, default=8)
     ap.add_argument("--rate-hz", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
     ticks = _blocks(args.seconds, args.channels, args.rate_hz)
     samples = sum(len(b) for tk in ticks for b in tk)
@@ -90,21 +116,23 @@ def main() -> None:
         write_cpu, write_wall = bench_write(run, ticks)
         base_cpu = bench_baseline(Path(d) / "baseline.npy", ticks)
         size = run.stat().st_size
-        t = time.perf_counter()
+        read_s = _timed(args.repeats, lambda: read(run))
         rec = read(run)
-        read_s = time.perf_counter() - t
         assert sum(len(c) for c in rec.channels()) == samples
         try:
-            from recordings.rerun_export import export_rrd
+            from recordings.rerun_export import convert, export_rrd
 
             t = time.perf_counter()
-            export_rrd(rec, Path(d) / "cold.rrd")  # the first call also starts Rerun's runtime
+            convert(run, Path(d) / "cold.rrd")  # the first call also starts Rerun's runtime
             rrd_cold_s: float | None = time.perf_counter() - t
-            t = time.perf_counter()
-            export_rrd(rec, Path(d) / "run.rrd")
-            rrd_s: float | None = time.perf_counter() - t
+            rrd_s: list[float] | None = _timed(
+                args.repeats, lambda: convert(run, Path(d) / "run.rrd")
+            )
+            write_rrd_s: list[float] | None = _timed(
+                args.repeats, lambda: export_rrd(rec, Path(d) / "loaded.rrd")
+            )
         except ImportError:
-            rrd_s = rrd_cold_s = None
+            rrd_s = write_rrd_s = rrd_cold_s = None
     result = {
         "seconds_of_data": args.seconds,
         "channels": args.channels,
@@ -115,9 +143,17 @@ def main() -> None:
         "baseline_np_save_cpu_s": base_cpu,
         "write_cpu_s": write_cpu,
         "write_vs_np_save_cpu_ratio": write_cpu / base_cpu,
-        "read_samples_per_s": samples / read_s,
-        "rrd_samples_per_s": None if rrd_s is None else samples / rrd_s,
+        "read_samples_per_s": samples / _median(read_s),
+        "read_samples_per_s_range": [samples / max(read_s), samples / min(read_s)],
+        "rrd_samples_per_s": None if rrd_s is None else samples / _median(rrd_s),
+        "rrd_samples_per_s_range": None
+        if rrd_s is None
+        else [samples / max(rrd_s), samples / min(rrd_s)],
+        "rrd_write_only_samples_per_s": None
+        if write_rrd_s is None
+        else samples / _median(write_rrd_s),
         "rrd_first_call_samples_per_s": None if rrd_cold_s is None else samples / rrd_cold_s,
+        "repeats": args.repeats,
         "bytes_per_sample": size / samples,
     }
     print(f"{samples} samples ({args.channels} x {args.rate_hz} Hz x {args.seconds:g} s)")
@@ -126,12 +162,14 @@ def main() -> None:
         f"real time (target < 10 %); {samples / write_wall / 1e6:.2f} M samples/s; "
         f"np.save of the same arrays {base_cpu:.3f} s CPU ({write_cpu / base_cpu:.0f}x)"
     )
-    print(f"read: {samples / read_s / 1e6:.2f} M samples/s (target >= 5)")
-    if rrd_s is not None and rrd_cold_s is not None:
+    print(f"read: {_rates(samples, read_s)} M samples/s (target >= 5)")
+    if rrd_s is not None and write_rrd_s is not None and rrd_cold_s is not None:
         print(
-            f"mcap -> rrd: {samples / rrd_s / 1e6:.2f} M samples/s (target >= 5); the first "
-            f"call of the process, starting Rerun's runtime: {samples / rrd_cold_s / 1e6:.2f}"
+            f"mcap -> rrd, file to file: {_rates(samples, rrd_s)} M samples/s (target >= 5); "
+            f"the first call of the process, starting Rerun's runtime: "
+            f"{samples / rrd_cold_s / 1e6:.2f}"
         )
+        print(f"rrd writing alone, from the loaded recording: {_rates(samples, write_rrd_s)}")
     print(f"file: {size / samples:.2f} bytes per sample (16 raw)")
     print(json.dumps(result))
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -191,8 +191,14 @@ class _Walker:
             )
 
 
-def read(path: str | Path) -> Recording:
+def read(
+    path: str | Path, *, on_block: Callable[[SignalBlock, Metadata], None] | None = None
+) -> Recording:
     """Load a recording; tolerate an unfinished or truncated file and say so.
+
+    ``on_block(block, metadata)``, if given, gets each signal block as it is decoded, with
+    the run's metadata (written before any sample): a consumer can start on the data while
+    the rest of the file is still being read.
 
     Raise RecordingError for a missing, empty or non-MCAP file or an MCAP file that is not
     a harpoon-bench recording.
@@ -201,9 +207,14 @@ def read(path: str | Path) -> Recording:
     blocks: dict[str, list[SignalBlock]] = {}
     events: list[Event] = []
     results: list[ResultRow] = []
+    early: Metadata | None = None
     for _, s in walker.samples():
         if isinstance(s, SignalBlock):
             blocks.setdefault(s.topic, []).append(s)
+            if on_block is not None:
+                if early is None:
+                    early = _provenance(walker.w)[0]
+                on_block(s, early)
         elif isinstance(s, Event):
             events.append(s)
         else:

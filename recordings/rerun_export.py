@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from recordings.reader import Recording
-from recordings.types import Event, EventKind, RecordingError, SignalBlock
+from recordings.reader import Recording, read
+from recordings.types import Event, EventKind, Metadata, RecordingError, SignalBlock
 
 TIMELINE = "bench_time"
 APPLICATION_ID = "harpoon-bench"
@@ -82,38 +82,113 @@ def blueprint(rr: Any) -> Any:
     )
 
 
-def send(rec: Any, rr: Any, recording: Recording) -> dict[str, int]:
-    """Send a loaded recording into a Rerun stream in columns; return rows per entity."""
-    rows: dict[str, int] = {}
-    for block in recording.channels():
-        if len(block):
-            rows[entity_path(block)] = _scalars(
-                rec, rr, entity_path(block), block.t_ns, block.values
+# Rows per chunk sent: small enough that Rerun's encoder (its own threads) works on one
+# chunk while Python decodes or slices the next, large enough that a call's cost is small.
+CHUNK_ROWS = 32_768
+
+
+class _Sender:
+    """Channels into a Rerun stream saved to a file, in chunks as they arrive."""
+
+    def __init__(self, rr: Any, out: Path, source: str) -> None:
+        self.rr, self.out, self.source, self.chunk_rows = rr, out, source, CHUNK_ROWS
+        self.rec: Any = None
+        self.rows: dict[str, int] = {}
+        self._pending: dict[str, tuple[list[np.ndarray], list[np.ndarray], int]] = {}
+
+    def open(self, meta: Metadata) -> None:
+        if self.rec is None:
+            rid = _recording_id(meta, self.source)
+            self.rec = self.rr.RecordingStream(APPLICATION_ID, recording_id=rid)
+            self.rec.save(str(self.out), default_blueprint=blueprint(self.rr))
+
+    def block(self, block: SignalBlock, meta: Metadata) -> None:
+        """Take one block of a channel (any length); send whole chunks of it on."""
+        if not len(block):
+            return
+        self.open(meta)
+        path = entity_path(block)
+        ts, vs, n = self._pending.get(path, ([], [], 0))
+        ts.append(block.t_ns)
+        vs.append(block.values)
+        n += len(block)
+        if n < self.chunk_rows:
+            self._pending[path] = (ts, vs, n)
+            return
+        t, v = np.concatenate(ts), np.concatenate(vs)
+        whole = n - n % self.chunk_rows
+        for i in range(0, whole, self.chunk_rows):
+            self._scalars(path, t[i : i + self.chunk_rows], v[i : i + self.chunk_rows])
+        self._pending[path] = ([t[whole:]], [v[whole:]], n - whole) if whole < n else ([], [], 0)
+
+    def finish(self, recording: Recording) -> dict[str, int]:
+        """Send the rest of the channels, the states, the log and the results; flush."""
+        self.open(recording.metadata)
+        for path, (ts, vs, n) in self._pending.items():
+            if n:
+                self._scalars(path, np.concatenate(ts), np.concatenate(vs))
+        self._pending.clear()
+        rr, rec = self.rr, self.rec
+        for kind, name in _STATE_KINDS.items():
+            evs = [e for e in recording.events if e.kind == kind and np.isfinite(e.number)]
+            if evs:
+                t = np.array([e.t_ns for e in evs], np.int64)
+                self._scalars(f"/states/{name}", t, np.array([e.number for e in evs]))
+        self.rows.update(_log(rec, rr, recording.events))
+        for path, t, v in _result_series(recording):
+            rec.log(path, rr.SeriesPoints(names=path.rsplit("/", 1)[-1]), static=True)
+            self._scalars(path, t, v)
+        table = _results_table(recording)
+        if table:
+            rec.log(
+                "/results/table",
+                rr.TextDocument(table, media_type=rr.MediaType.MARKDOWN),
+                static=True,
             )
-    for kind, name in _STATE_KINDS.items():
-        evs = [e for e in recording.events if e.kind == kind and np.isfinite(e.number)]
-        if evs:
-            t = np.array([e.t_ns for e in evs], np.int64)
-            rows[f"/states/{name}"] = _scalars(
-                rec, rr, f"/states/{name}", t, np.array([e.number for e in evs])
-            )
-    rows.update(_log(rec, rr, recording.events))
-    rows.update(_results(rec, rr, recording))
-    return rows
+            self.rows["/results/table"] = 1
+        rec.flush()
+        return self.rows
+
+    def close(self) -> None:
+        if self.rec is not None:
+            self.rec.disconnect()
+
+    def _scalars(self, path: str, t_ns: np.ndarray, values: np.ndarray) -> None:
+        self.rows[path] = self.rows.get(path, 0) + _scalars(self.rec, self.rr, path, t_ns, values)
 
 
 def export_rrd(recording: Recording, out: str | Path) -> dict[str, int]:
-    """Write the recording as an .rrd file with the blueprint; return rows per entity."""
-    rr = require_rerun()
-    out = Path(out)
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=_recording_id(recording))
+    """Write a loaded recording as an .rrd file with the blueprint; return rows per entity."""
+    sender = _Sender(require_rerun(), Path(out), str(recording.path))
     try:
-        rec.save(str(out), default_blueprint=blueprint(rr))
-        rows = send(rec, rr, recording)
-        rec.flush()
+        for block in recording.channels():
+            sender.block(block, recording.metadata)
+        return sender.finish(recording)
     finally:
-        rec.disconnect()
-    return rows
+        sender.close()
+
+
+def convert(path: str | Path, out: str | Path) -> tuple[Recording, dict[str, int]]:
+    """Read an MCAP recording and write it as .rrd, sending chunks while the file is read.
+
+    Rerun encodes and writes in threads of its own, so the decoding of the MCAP file and
+    the writing of the .rrd overlap. Returns the recording (as ``read`` gives it) and the
+    rows per entity. A file that is not a recording raises RecordingError, and no .rrd is
+    left behind.
+    """
+    out = Path(out)
+    sender = _Sender(require_rerun(), out, str(path))
+    try:
+        recording = read(path, on_block=sender.block)
+        rows = sender.finish(recording)
+    except BaseException:
+        started = sender.rec is not None
+        sender.close()
+        if started:  # the half-written .rrd of a file that turned out not to be one
+            out.unlink(missing_ok=True)
+        raise
+    sender.close()
+    return recording, rows
 
 
 def spawn_viewer(rrd: Path) -> subprocess.Popen[bytes]:
@@ -126,9 +201,8 @@ def spawn_viewer(rrd: Path) -> subprocess.Popen[bytes]:
     )
 
 
-def _recording_id(recording: Recording) -> str:
-    m = recording.metadata
-    return f"{m.host or 'run'}-{m.start_time_ns}" if m.start_time_ns else str(recording.path)
+def _recording_id(m: Metadata, fallback: str) -> str:
+    return f"{m.host or 'run'}-{m.start_time_ns}" if m.start_time_ns else fallback
 
 
 def _time(rr: Any, t_ns: np.ndarray) -> Any:
@@ -157,18 +231,21 @@ def _log(rec: Any, rr: Any, events: Iterable[Event]) -> dict[str, int]:
     return {"/log": len(evs)}
 
 
-def _results(rec: Any, rr: Any, recording: Recording) -> dict[str, int]:
-    rows: dict[str, int] = {}
+def _result_series(recording: Recording) -> list[tuple[str, np.ndarray, np.ndarray]]:
     res = recording.results
-    if not res:
-        return rows
-    names = sorted({k for r in res for k in r.values})
-    for name in names:
+    out = []
+    for name in sorted({k for r in res for k in r.values}):
         pts = [(r.t_ns, r.values[name]) for r in res if name in r.values]
         t = np.array([p[0] for p in pts], np.int64)
-        path = f"/results/values/{name}"
-        rec.log(path, rr.SeriesPoints(names=name), static=True)
-        rows[path] = _scalars(rec, rr, path, t, np.array([p[1] for p in pts]))
+        out.append((f"/results/values/{name}", t, np.array([p[1] for p in pts])))
+    return out
+
+
+def _results_table(recording: Recording) -> str:
+    res = recording.results
+    if not res:
+        return ""
+    names = sorted({k for r in res for k in r.values})
     units = {k: u for r in res for k, u in r.units.items() if u}
     head = ["engagement", *(f"{n} [{units[n]}]" if n in units else n for n in names), "verdict"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -176,10 +253,4 @@ def _results(rec: Any, rr: Any, recording: Recording) -> dict[str, int]:
         verdict = {None: "-", True: "pass", False: f"fail: {r.reason}"}[r.passed]
         cells = [f"{r.values[n]:.6g}" if n in r.values else "" for n in names]
         lines.append("| " + " | ".join([str(r.engagement), *cells, verdict]) + " |")
-    rec.log(
-        "/results/table",
-        rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
-        static=True,
-    )
-    rows["/results/table"] = 1
-    return rows
+    return "\n".join(lines)

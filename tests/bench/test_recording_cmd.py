@@ -85,6 +85,7 @@ def test_bad_input_exits_2_with_a_message(
     assert res.exit_code == 2, res.output
     assert message in res.stderr
     assert "Traceback" not in res.output
+    assert not (tmp_path / "bad.rrd").exists()  # no half-written output left behind
 
 
 def test_recover_of_a_finished_file_exits_2(run: Path) -> None:
@@ -100,6 +101,14 @@ def test_view_save_writes_an_rrd_without_a_viewer(run: Path, tmp_path: Path) -> 
     assert out.stat().st_size > 1000
     res = runner.invoke(app, ["view", str(run), "--save", str(tmp_path / "run.png")])
     assert res.exit_code == 2 and ".rrd" in res.stderr
+
+
+def test_view_never_writes_over_its_input(tmp_path: Path) -> None:
+    src = tmp_path / "run.rrd"
+    src.write_bytes(b"not a recording, and not to be lost")
+    res = runner.invoke(app, ["view", str(src)])
+    assert res.exit_code == 2 and "overwrite the recording itself" in res.stderr
+    assert src.read_bytes() == b"not a recording, and not to be lost"
 
 
 def test_export_csv_keeps_every_value(run: Path, tmp_path: Path) -> None:

@@ -79,22 +79,44 @@ def test_replay_paces_at_the_recorded_rate(tmp_path: Path) -> None:
     assert now[0] == pytest.approx(rec.duration_s / 2.0, abs=0.1)
 
 
-def test_rrd_export_opens_with_rerun_and_holds_every_entity(tmp_path: Path) -> None:
+@pytest.mark.parametrize("how", ["loaded", "from the file, in chunks"])
+def test_rrd_export_opens_with_rerun_and_holds_every_entity(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, how: str
+) -> None:
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader
 
-    from recordings.rerun_export import export_rrd
+    from recordings import rerun_export
 
     path = tmp_path / "run.mcap"
     write_run(path)
     rec = read(path)
-    rows = export_rrd(rec, tmp_path / "run.rrd")
+    if how == "loaded":
+        rows = rerun_export.export_rrd(rec, tmp_path / "run.rrd")
+    else:
+        # Streamed while the file is read: chunks smaller than a channel, and a remainder.
+        monkeypatch.setattr(rerun_export, "CHUNK_ROWS", 1000 + 7)
+        again, rows = rerun_export.convert(path, tmp_path / "run.rrd")
+        assert again.summary() == rec.summary()
     reader = RrdReader(tmp_path / "run.rrd")
     assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
     found: dict[str, int] = {}
+    torque_t, torque_v = [], []
     for chunk in reader.stream():
         if not chunk.is_static:
             found[chunk.entity_path] = found.get(chunk.entity_path, 0) + chunk.num_rows
+        if chunk.entity_path == "/torques/torque_nm" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            t_col = next(n for n in names if n.endswith("bench_time"))
+            v_col = next(n for n in names if "scalars" in n.lower())
+            torque_t.append(batch.column(t_col).cast("int64").to_numpy())
+            torque_v.append(batch.column(v_col).flatten().to_numpy())
+    # Every torque sample, in order, bit for bit.
+    order = np.argsort(np.concatenate(torque_t), kind="stable")
+    assert np.array_equal(np.concatenate(torque_t)[order], rec.signals["torque_nm"].t_ns)
+    got, want = np.concatenate(torque_v)[order], rec.signals["torque_nm"].values
+    assert np.array_equal(got, want, equal_nan=True)  # NaN, inf, -0.0, 5e-324 too
     assert found["/torques/torque_nm"] == len(rec.signals["torque_nm"]) == 6000
     assert found["/speeds/motor_speed_rpm"] == 600
     assert found["/travel/plant/sleeve_travel_mm"] == 600
