@@ -160,6 +160,10 @@ def from_fit(
     )
 
 
+def _u95(fit: FitResult, voltage_v: float) -> float:
+    return float(fit.expanded_uncertainty_nm(voltage_v, k=fit.k95_reading(voltage_v)))
+
+
 def fit_summary(fit: FitResult) -> dict[str, Any]:
     """Return the report's numbers as plain JSON values (the CLI's --json prints these)."""
     h, z, m = fit.hysteresis, fit.zero_return, fit.model_choice
@@ -183,6 +187,16 @@ def fit_summary(fit: FitResult) -> dict[str, Any]:
         "expanded_uncertainty_k2_nm": {
             "at_zero": float(fit.expanded_uncertainty_nm(fit.zero_v)),
             "at_full_scale": float(fit.expanded_uncertainty_nm(fit.valid_range_v[1])),
+        },
+        # 95 % intervals with Student-t factors at the effective dof (GUM G.4): with few
+        # points these are wider than k = 2.
+        "k95_coefficients": list(fit.k95_coefficients),
+        "k95_zero_v": fit.k95_zero_v,
+        "expanded_uncertainty_95_nm": {
+            "at_zero": _u95(fit, fit.zero_v),
+            "at_full_scale": _u95(fit, fit.valid_range_v[1]),
+            "k_at_zero": fit.k95_reading(fit.zero_v),
+            "k_at_full_scale": fit.k95_reading(fit.valid_range_v[1]),
         },
         "valid_range_v": list(fit.valid_range_v),
         "hysteresis": None

@@ -8,6 +8,10 @@ Formulas (docs/calibration.md has them with their reasons):
   of the applied torques T_i = m_i g L cos(theta_i): mass and angle independent per point,
   bar length and g shared by all points (one bar, one site), so fully correlated.
 - reading: u^2(T(V)) = x^T (C_stat + C_ref) x + s^2, U = k u with k = 2.
+- 95 % interval (GUM G.4): the statistical part has n - p degrees of freedom, the
+  reference part is taken as exactly known in its distribution (infinite), so
+  nu_eff = (n - p) (u^2 / u_stat^2)^2 (Welch-Satterthwaite) and U95 = t_0.975(nu_eff) u.
+  With few points k = 2 covers less than 95 % (about 90 % at 5 dof); U95 says how much.
 - non-linearity: max |residual of the straight line| / full scale * 100.
 - model choice: F = (RSS_1 - RSS_2) / (RSS_2 / (n - 3)), quadratic if p < 0.05.
 """
@@ -105,6 +109,44 @@ class FitResult:
         return poly.expanded_uncertainty_nm(
             self.coefficients, self.covariance, self.residual_std_nm, voltage_v, k
         )
+
+    @property
+    def k95_coefficients(self) -> tuple[float, ...]:
+        """Coverage factor of a 95 % interval for each coefficient (Student t, nu_eff)."""
+        return tuple(
+            coverage_factor_95(self.dof, self.covariance[i][i], self.covariance_stat[i][i])
+            for i in range(len(self.coefficients))
+        )
+
+    @property
+    def k95_zero_v(self) -> float:
+        """Coverage factor of a 95 % interval for the zero voltage."""
+        x0 = np.vander([self.zero_v], self.order + 1, increasing=True)[0]
+        tot = float(x0 @ np.array(self.covariance) @ x0)
+        return coverage_factor_95(self.dof, tot, float(x0 @ np.array(self.covariance_stat) @ x0))
+
+    def k95_reading(self, voltage_v: float) -> float:
+        """Coverage factor of a 95 % interval for a torque read at this voltage."""
+        s2 = self.residual_std_nm**2
+        tot = float(poly.reading_variance_nm2(self.coefficients, self.covariance, 0.0, voltage_v))
+        stat = float(
+            poly.reading_variance_nm2(self.coefficients, self.covariance_stat, 0.0, voltage_v)
+        )
+        return coverage_factor_95(self.dof, tot + s2, stat + s2)
+
+
+def coverage_factor_95(dof: int, var_total: float, var_stat: float) -> float:
+    """t_0.975 at the Welch-Satterthwaite degrees of freedom (GUM G.4.1).
+
+    Only the statistical part of the variance (``var_stat``, from the fit's residuals)
+    carries the fit's ``dof``; the rest counts as infinitely well known.
+    """
+    from scipy import stats  # here: scipy.stats costs ~0.5 s to import, drivers need none
+
+    if dof <= 0 or var_stat <= 0.0:
+        return 1.959963984540054  # all from the reference: normal
+    nu = dof * (var_total / var_stat) ** 2 if var_total > 0 else float(dof)
+    return float(stats.t.ppf(0.975, nu))
 
 
 def fit_points(points: Sequence[CalPoint], order: int = 1, source: str = "points") -> FitResult:

@@ -295,17 +295,13 @@ def test_live_bad_input_exits_2_and_writes_nothing(
     assert not list(tmp_path.glob("*.json"))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met: 6-7 of 10 seeded live calibrations fall within 2 u of both hidden "
-    "values; per point the errors are the noise's (2e-5 V), but with 7 points (5 dof) the "
-    "fit's s, and so u, is itself uncertain, and k = 2 covers ~90 % per coefficient",
-)
 def test_live_recovery_covers_the_hidden_values_at_the_stated_rate(tmp_path: Path) -> None:
-    # The reported uncertainty is a statistical claim (k = 2: about 95 %, about 90 % with
-    # the 5 degrees of freedom of 7 points), so it is checked as one: over ten seeds and
-    # other hidden values, at least eight of ten recover both gain and zero within 2 u.
-    hits = 0
+    # The reported 95 % intervals are a statistical claim, so they are checked as one: over
+    # ten seeds and other hidden values, gain and zero must each fall inside in at least
+    # eight of ten (binomial, p = 0.95: P(fewer than 8) = 1.2 %). The intervals use the
+    # Student-t factor of the fit's few degrees of freedom (7 points, 5 dof: k = 2.57);
+    # k = 2 would cover about 90 % per coefficient, and the report says both.
+    hits = np.zeros(2, dtype=int)
     for seed in range(10):
         gain, zero = 24.0 + 0.2 * seed, 1.9 + 0.02 * seed
         text = HIDDEN_RIG.format(cal="").replace(f"= {HIDDEN_GAIN}\n", f"= {gain}\n")
@@ -317,7 +313,8 @@ def test_live_recovery_covers_the_hidden_values_at_the_stated_rate(tmp_path: Pat
         res = runner.invoke(app, ["calibrate", "live", "--rig", str(rig), "--json", "--no-write"])
         assert res.exit_code == 0, res.output
         data = json.loads(res.stdout)
-        ok_gain = abs(data["coefficients"][1] - gain) <= 2 * data["u_coefficients"][1]
-        ok_zero = abs(data["zero_v"] - zero) <= 2 * data["u_zero_v"]
-        hits += ok_gain and ok_zero
-    assert hits >= 8, hits
+        assert data["dof"] == 5 and data["k95_coefficients"][1] == pytest.approx(2.57, abs=0.01)
+        u_gain = data["k95_coefficients"][1] * data["u_coefficients"][1]
+        hits[0] += abs(data["coefficients"][1] - gain) <= u_gain
+        hits[1] += abs(data["zero_v"] - zero) <= data["k95_zero_v"] * data["u_zero_v"]
+    assert np.all(hits >= 8), hits

@@ -108,6 +108,42 @@ def test_coverage_of_the_reported_uncertainty() -> None:
     assert np.all((rate > 0.92) & (rate < 0.975)), rate
 
 
+def test_coverage_of_the_95_percent_intervals_with_few_points() -> None:
+    """7 points, 5 dof: k = 2 covers about 90 %, the Student-t factor (2.57) about 95 %."""
+    gain, zero = 25.2, 2.0
+    masses = np.array([0.0, 1, 2, 3, 4, 5, 6.1])
+    trials = 1000
+    k2 = np.zeros(2)
+    k95 = np.zeros(2)
+    for seed in range(trials):
+        fit = fit_points(synthetic_points(masses, gain, zero, noise_v=0.005, seed=seed))
+        err = np.abs(np.array(fit.coefficients) - (-gain * zero, gain))
+        u = np.array(fit.u_coefficients)
+        k2 += err <= 2 * u
+        k95 += err <= np.array(fit.k95_coefficients) * u
+    assert fit.k95_coefficients == pytest.approx((2.5706, 2.5706), abs=1e-4)
+    # Student t, 5 dof: P(|t| <= 2) = 0.898; binomial sd over 1000 trials ~0.01.
+    assert np.all((k2 / trials > 0.87) & (k2 / trials < 0.93)), k2 / trials
+    assert np.all((k95 / trials > 0.93) & (k95 / trials < 0.97)), k95 / trials
+
+
+def test_coverage_factor_follows_welch_satterthwaite() -> None:
+    from scipy import stats
+
+    from calibration.fit import coverage_factor_95
+
+    # All statistical: t at the fit's dof.
+    assert coverage_factor_95(5, 1.0, 1.0) == pytest.approx(stats.t.ppf(0.975, 5))
+    # Half the variance from known references: nu_eff = 5 * 2^2 = 20.
+    assert coverage_factor_95(5, 2.0, 1.0) == pytest.approx(stats.t.ppf(0.975, 20))
+    # Nothing statistical, or no dof: the normal factor.
+    assert coverage_factor_95(5, 1.0, 0.0) == pytest.approx(1.959964, abs=1e-6)
+    assert coverage_factor_95(0, 1.0, 1.0) == pytest.approx(1.959964, abs=1e-6)
+    # More reference uncertainty never widens the factor.
+    ks = [coverage_factor_95(5, 1.0 + r, 1.0) for r in (0.0, 0.5, 1.0, 5.0)]
+    assert ks == sorted(ks, reverse=True)
+
+
 @settings(max_examples=60, derandomize=True)
 @given(
     gain=st.floats(5.0, 80.0),
