@@ -66,7 +66,8 @@ class VirtualClock:
 
     def wait_until(self, t_ns: int) -> None:
         """Step the hardware until its time reaches t_ns."""
-        while self.hw.t_ns < t_ns:
+        hw = self.hw
+        while hw.ticks * hw.tick_ns < t_ns:  # hw.t_ns, without the property's call
             self.tick()
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from drivers.base import ValveState
 
 NS = 1_000_000_000
+_FMAX = np.fmax.reduce
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,18 +83,36 @@ class EngagementDetector:
         valve: ValveState | None,
     ) -> None:
         """Take one tick's readings."""
-        if self.valve_response_ns is None and valve is ValveState.ENGAGE:
-            self.valve_response_ns = t_ns
         if torque_nm.size:
             mag = np.abs(torque_nm)
-            i = int(np.nanargmax(mag)) if not np.all(np.isnan(mag)) else -1
-            if i >= 0 and mag[i] > self.peak_nm:
-                self.peak_nm = float(mag[i])
-                self.peak_ns = int(torque_t_ns[i])
-            if self.torque_onset_ns is None:
-                over = np.nonzero(mag > self._onset)[0]
-                if over.size:
-                    self.torque_onset_ns = int(torque_t_ns[over[0]])
+            self.update_abs(t_ns, dspeed_rpm, torque_t_ns, mag, float(_FMAX(mag)), valve)
+        else:
+            self.update_abs(t_ns, dspeed_rpm, torque_t_ns, None, math.nan, valve)
+
+    def update_abs(
+        self,
+        t_ns: int,
+        dspeed_rpm: float,
+        torque_t_ns: np.ndarray,
+        torque_abs: np.ndarray | None,
+        torque_max: float,
+        valve: ValveState | None,
+    ) -> None:
+        """update() given |torque| (None: no samples) and its largest value, NaN ignored.
+
+        For a caller that has worked these out already (the sequencer checks the limits
+        on them every tick).
+        """
+        if self.valve_response_ns is None and valve is ValveState.ENGAGE:
+            self.valve_response_ns = t_ns
+        if torque_abs is not None:
+            # The first sample at the largest magnitude (what nanargmax finds; NaN, when
+            # every sample is NaN, is no peak).
+            if torque_max > self.peak_nm:
+                self.peak_nm = torque_max
+                self.peak_ns = int(torque_t_ns[int(np.argmax(torque_abs == torque_max))])
+            if self.torque_onset_ns is None and torque_max > self._onset:
+                self.torque_onset_ns = int(torque_t_ns[int(np.argmax(torque_abs > self._onset))])
         if self.lock_ns is not None or self.valve_response_ns is None:
             return
         if math.isfinite(dspeed_rpm) and abs(dspeed_rpm) < self._tol:

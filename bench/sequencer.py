@@ -41,6 +41,8 @@ _VALVE_CODE: dict[ValveState | None, float] = {
     ValveState.RELEASE: -1.0,
     ValveState.VENT: 0.0,
 }
+_FMAX = np.fmax.reduce
+_PI = math.pi
 _STANDSTILL_RPM = 5.0
 _VALVE_SAFE_TIMEOUT_S = 1.0  # the pressure switch must show 'release' within this
 
@@ -60,6 +62,18 @@ class Step(StrEnum):
     RECOVER = "recover"
     SAFE = "safe"
     DONE = "done"
+
+
+# The states as module constants: the state machine compares them every tick, and an
+# enum's class attribute costs a lookup each time.
+_SPIN_UP, _WAIT_STABLE, _RELEASE, _SET_DSPEED, _ARM = (
+    Step.SPIN_UP,
+    Step.WAIT_STABLE,
+    Step.RELEASE,
+    Step.SET_DSPEED,
+    Step.ARM,
+)
+_DETECT, _HOLD, _COOL_DOWN = Step.DETECT, Step.HOLD, Step.COOL_DOWN
 
 
 # Exit codes of `harpoon-bench run` (docs/sequences.md).
@@ -184,6 +198,8 @@ class Sequencer:
         self.output_rpm = math.nan
         self.torque_t = np.zeros(0, dtype=np.int64)
         self.torque_nm = np.zeros(0)
+        self._torque_abs: np.ndarray | None = None  # |torque_nm| of this tick (None: empty)
+        self._torque_max = math.nan  # its largest value, NaN ignored
         self.valve_sensed: ValveState | None = None
         self._motor_status = rig.motor.read()
         sim = rig.hardware is not None
@@ -242,18 +258,21 @@ class Sequencer:
                 self._set_step(Step.DONE)
             else:
                 self._enter(Step.SPIN_UP)
-            next_t = self.clock.now_ns()
-            while self.step is not Step.DONE:
-                self._beat = time.monotonic()
-                self._tick()
+            clock = self.clock
+            next_t = clock.now_ns()
+            tick_ns, wait_until = clock.tick_ns, clock.wait_until
+            tick, on_tick, monotonic, done = self._tick, self._on_tick, time.monotonic, Step.DONE
+            while self.step is not done:
+                self._beat = monotonic()
+                tick()
                 stop = self._stop
                 if stop is not None and (stop.immediate or self._at_boundary()):
                     break
-                if self._on_tick is not None:
-                    self._on_tick(self)
+                if on_tick is not None:
+                    on_tick(self)
                 self._watchdog_armed = True
-                next_t += self.clock.tick_ns
-                self.clock.wait_until(next_t)
+                next_t += tick_ns
+                wait_until(next_t)
         except BaseException as exc:  # every exception still reaches the safe state
             if isinstance(exc, KeyboardInterrupt):
                 self.request_stop(
@@ -336,40 +355,45 @@ class Sequencer:
 
     def _read(self) -> None:
         rig, t = self.rig, self.t_ns
-        st = rig.motor.read()
+        motor = rig.motor
+        st = motor.read()
         self.motor_rpm = st.speed_rpm
         counts = rig.encoder.read()
-        self.output_rpm = rig.encoder.speed_rpm
+        self.output_rpm = output_rpm = rig.encoder.speed_rpm
         tq = rig.torque_sensor.read()
         self.torque_t, self.torque_nm = tq.t_ns, tq.torque_nm
-        self.valve_sensed = rig.valve.sensed()
+        valve = rig.valve
+        self.valve_sensed = sensed = valve.sensed()
         self._motor_status = st
         vals = [
-            rig.motor.setpoint_rpm,
+            motor.setpoint_rpm,
             st.speed_rpm,
             st.torque_nm,
-            self.output_rpm,
-            _VALVE_CODE[rig.valve.commanded],
-            _VALVE_CODE.get(self.valve_sensed, math.nan),
+            output_rpm,
+            _VALVE_CODE[valve.commanded],
+            _VALVE_CODE.get(sensed, math.nan),
         ]
         hw = rig.hardware
         if hw is not None:
             out = hw.out
+            stage = out.stage
             vals += [
                 out.sleeve_travel_m,
-                float(out.stage),
-                out.sleeve_rad_s * 30.0 / math.pi,
-                out.dog_rad_s * 30.0 / math.pi,
-                out.ring_rad_s * 30.0 / math.pi,
+                float(stage),
+                out.sleeve_rad_s * 30.0 / _PI,
+                out.dog_rad_s * 30.0 / _PI,
+                out.ring_rad_s * 30.0 / _PI,
                 out.sensor_torque_nm,
             ]
-            if out.stage != self._last_stage:
-                self._last_stage = out.stage
-                self._event(EventKind.stage, "stage", str(out.stage), float(out.stage))
-        self._buf.add(t, vals)
-        self._buf.add_block("encoder_counts", counts.t_ns, counts.values)
-        self._buf.add_block("torque_v", tq.voltage.t_ns, tq.voltage.values)
-        self._buf.add_block("torque_nm", tq.t_ns, tq.torque_nm)
+            if stage != self._last_stage:
+                self._last_stage = stage
+                self._event(EventKind.stage, "stage", str(stage), float(stage))
+        buf = self._buf
+        buf.add(t, vals)
+        buf.add_block("encoder_counts", counts.t_ns, counts.values)
+        voltage = tq.voltage
+        buf.add_block("torque_v", voltage.t_ns, voltage.values)
+        buf.add_block("torque_nm", tq.t_ns, tq.torque_nm)
 
     def _watch(self) -> None:
         """Limits and device health: trips and faults become stop requests."""
@@ -382,16 +406,24 @@ class Sequencer:
                 immediate=True,
                 exit_code=EXIT_FAULT,
             )
-        self._check("motor_speed_rpm", st.speed_rpm)
-        if self.torque_nm.size:
+        check = self.limits.check
+        for c in check("motor_speed_rpm", st.speed_rpm):
+            self._crossing(c)
+        torque_t, torque_nm = self.torque_t, self.torque_nm
+        if torque_nm.shape[0]:
             # fmax ignores the NaN of out-of-range samples (flagged by the sensor's health).
-            self._check("shaft_torque_nm", float(np.fmax.reduce(np.abs(self.torque_nm))))
-        # Staleness from the samples themselves (cheaper than a health record each tick).
-        if self.torque_t.size:
-            self._torque_last_ns = int(self.torque_t[-1])
+            self._torque_abs = mag = np.abs(torque_nm)
+            self._torque_max = peak = float(_FMAX(mag))
+            for c in check("shaft_torque_nm", peak):
+                self._crossing(c)
+            # Staleness from the samples themselves (cheaper than a health record each tick).
+            self._torque_last_ns = torque_t.item(torque_t.shape[0] - 1)
+        else:
+            self._torque_abs = None
         stale_s = (self.t_ns - self._torque_last_ns) / NS
-        self._check("telemetry_stale_s", max(stale_s, 0.0), stale=True)
-        if self.step is Step.DETECT and self._detector is not None:
+        for c in check("telemetry_stale_s", max(stale_s, 0.0)):
+            self._crossing(c, stale=True)
+        if self.step is _DETECT and self._detector is not None:
             det = self._detector
             if det.valve_response_ns is None:
                 self._check("valve_response_s", (self.t_ns - det.t_fire_ns) / NS)
@@ -463,8 +495,9 @@ class Sequencer:
         return (self.t_ns - self._since) / NS >= seconds
 
     def _advance(self) -> None:
-        s, c, step = self.steps, self.condition, self.step
-        if step is Step.SPIN_UP:
+        s, step = self.steps, self.step
+        if step is _SPIN_UP:
+            c = self.condition
             if abs(self.motor_rpm - c.motor_rpm) < s.stable_tolerance_rpm:
                 self._enter(Step.WAIT_STABLE)
             elif self._elapsed() > s.spin_up_timeout_s:
@@ -472,7 +505,8 @@ class Sequencer:
                     f"spin-up: {self.motor_rpm:.0f} of {c.motor_rpm:g} rpm after "
                     f"{s.spin_up_timeout_s:g} s"
                 )
-        elif step is Step.WAIT_STABLE:
+        elif step is _WAIT_STABLE:
+            c = self.condition
             tol = s.stable_tolerance_rpm
             ok = (
                 abs(self.motor_rpm - c.motor_rpm) < tol and abs(self.output_rpm - c.motor_rpm) < tol
@@ -485,12 +519,12 @@ class Sequencer:
                     f"{self.output_rpm:.1f} rpm not within {tol:g} rpm of {c.motor_rpm:g} rpm "
                     f"after {s.stable_timeout_s:g} s"
                 )
-        elif step is Step.RELEASE:
+        elif step is _RELEASE:
             if self._elapsed() >= s.release_s and self.valve_sensed is ValveState.RELEASE:
                 self._enter(Step.SET_DSPEED)
             elif self._elapsed() > s.release_s + 1.0:
                 self._fail_run("release: the valve's pressure switch never showed 'release'")
-        elif step is Step.SET_DSPEED:
+        elif step is _SET_DSPEED:
             target = self._target_dspeed()
             self.rig.motor.set_speed_rpm(self.output_rpm - target)
             err = (self.output_rpm - self.motor_rpm) - target
@@ -501,7 +535,7 @@ class Sequencer:
                     None,
                     f"speed difference {target:+g} rpm not reached in {s.dspeed_timeout_s:g} s",
                 )
-        elif step is Step.ARM:
+        elif step is _ARM:
             self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
             if self._elapsed() >= s.arm_s:
                 problem = self._arm_problem()
@@ -509,14 +543,15 @@ class Sequencer:
                     self._fail_run(f"arm: {problem}")
                 else:
                     self._enter(Step.FIRE)
-        elif step is Step.DETECT:
+        elif step is _DETECT:
             det = self._detector
             assert det is not None
-            det.update(
+            det.update_abs(
                 self.t_ns,
                 self.output_rpm - self.motor_rpm,
                 self.torque_t,
-                self.torque_nm,
+                self._torque_abs,
+                self._torque_max,
                 self.valve_sensed,
             )
             if det.lock_ns is not None:
@@ -525,15 +560,22 @@ class Sequencer:
                 self._finish_engagement(
                     det.result(), f"not engaged within {s.detect_timeout_s:g} s of firing"
                 )
-        elif step is Step.HOLD:
+        elif step is _HOLD:
             det = self._detector
             assert det is not None and det.lock_ns is not None
             window_ns = min(s.hold_s, 0.2) * NS
             if self.t_ns <= det.lock_ns + window_ns:
-                det.update(self.t_ns, math.nan, self.torque_t, self.torque_nm, self.valve_sensed)
+                det.update_abs(
+                    self.t_ns,
+                    math.nan,
+                    self.torque_t,
+                    self._torque_abs,
+                    self._torque_max,
+                    self.valve_sensed,
+                )
             if (self.t_ns - det.lock_ns) / NS >= s.hold_s:
                 self._finish_engagement(det.result(), "")
-        elif step is Step.COOL_DOWN:
+        elif step is _COOL_DOWN:
             if self._elapsed() >= s.cool_down_s:
                 self.cond_i += 1
                 if self.cond_i >= len(self.conditions):

@@ -30,6 +30,9 @@ ENCODER_PPR = 1024  # Kuebler 05.2400.1122.1024 (model-notes "Rig facts")
 ENCODER_CPR = 4 * ENCODER_PPR  # x4 quadrature
 ENCODER_MAX_COUNT_RATE = 4 * 160_000  # 160 kHz max pulse frequency, x4 edges
 
+_min = np.minimum.reduce
+_max = np.maximum.reduce
+
 
 @dataclass(frozen=True, slots=True)
 class Block:
@@ -116,15 +119,16 @@ class _Tracker:
         n = t_ns.shape[0]
         if n == 0:
             return
-        gap = 1.5 * self.period_ns
-        first = int(t_ns[0])
-        if self.last_t_ns is not None and first - self.last_t_ns > gap:
+        period = self.period_ns
+        first = int(t_ns.item(0))
+        prev = self.last_t_ns
+        if prev is not None and first - prev > 1.5 * period:
             self.dropouts += 1
-        last = int(t_ns[-1])
+        last = int(t_ns.item(n - 1))
         # Cheap test first (this runs every tick): with the other intervals nominal, a
         # gap of 1.5 periods makes the block at least half a period longer than nominal.
-        if n > 1 and last - first > (n - 1 + 0.4) * self.period_ns:
-            self.dropouts += int(np.count_nonzero(np.diff(t_ns) > gap))
+        if n > 1 and last - first > (n - 1 + 0.4) * period:
+            self.dropouts += int(np.count_nonzero(np.diff(t_ns) > 1.5 * period))
         self.last_t_ns = last
         self.samples += n
 
@@ -320,18 +324,23 @@ class Encoder(ABC):
     def read(self) -> Block:
         """Cumulative counts that arrived since the last read (values are whole numbers)."""
         t, c = self._read_counts()
-        if t.shape[0]:
+        n = t.shape[0]
+        if n:
             hist = self._hist
             prev = hist[-1] if hist else None
-            for ti, ci in zip(t.tolist(), c.tolist(), strict=True):
+            if n == 1:  # the every-tick case, without the loop
+                items: list[tuple[int, int]] | zip[tuple[int, int]] = [(t.item(0), c.item(0))]
+            else:
+                items = zip(t.tolist(), c.tolist(), strict=True)
+            for ti, ci in items:
                 if prev is not None:
                     dt = (ti - prev[0]) * 1e-9
                     if abs(ci - prev[1]) > ENCODER_MAX_COUNT_RATE * dt + 2:
                         self._trk.glitches += 1
                 prev = (ti, ci)
                 hist.append(prev)
-            t_last = hist[-1][0]
-            while hist[0][0] < t_last - self._window_ns:
+            t_first = prev[0] - self._window_ns  # type: ignore[index]
+            while hist[0][0] < t_first:
                 hist.popleft()
             self._trk.update(t)
         return Block(t, c.astype(np.float64))
@@ -391,6 +400,7 @@ class TorqueSensor(ABC):
         self.name = name
         self._cal = calibration
         self._now_ns = now_ns
+        self._cal_id = calibration.id  # read every tick: looked up once per calibration
         self.sample_rate_hz = float(sample_rate_hz)
         self._trk = _Tracker(round(1e9 / sample_rate_hz), round(stale_after_s * 1e9))
 
@@ -402,16 +412,21 @@ class TorqueSensor(ABC):
     def set_calibration(self, calibration: Calibration) -> None:
         """Apply another calibration from the next read on."""
         self._cal = calibration
+        self._cal_id = calibration.id
 
     def read(self) -> TorqueBlock:
         """Samples since the last read: voltage, torque (NaN out of range), range flags."""
         v = self._read_voltage()
-        lo, hi = self._cal.valid_range_v
+        cal = self._cal
+        lo, hi = cal.valid_range_v
         x = v.values
         n = x.shape[0]
-        torque = self._cal.torque_nm(x)
-        if n and lo <= x.min() and x.max() <= hi:
-            ok = np.ones(n, dtype=np.bool_)
+        torque = cal.torque_nm(x)
+        # The ufuncs' own reductions: the same values as x.min() and x.max(), without
+        # their Python wrappers (this runs every tick on a few samples).
+        if n and lo <= _min(x) and _max(x) <= hi:
+            ok = np.empty(n, dtype=np.bool_)
+            ok.fill(True)
             self._trk.out_of_range = False
         else:
             ok = (x >= lo) & (x <= hi)
@@ -421,7 +436,7 @@ class TorqueSensor(ABC):
             if n:
                 self._trk.out_of_range = n_bad > 0
         self._trk.update(v.t_ns)
-        return TorqueBlock(v, torque, ok, self._cal.id)
+        return TorqueBlock(v, torque, ok, self._cal_id)
 
     def health(self) -> SignalHealth:
         """Staleness, range and dropouts of the telemetry stream."""

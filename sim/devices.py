@@ -110,26 +110,35 @@ class SimHardware:
     def tick(self) -> None:
         """Advance the Plant by exactly one tick."""
         with self.lock:
-            t = self.t_ns
+            tick_ns = self.tick_ns
+            t = self.ticks * tick_ns
             for fn in self._before:
                 fn(t)
             # Plant.step without its per-call check of dt (checked once, in __init__).
-            self.plant.advance(self._steps, self._rec, 0)
-            self.out = self.plant.outputs()
-            self.ticks += 1
-            self._record()
-            t = self.t_ns
+            self.out = out = self.plant.advance_outputs(self._steps)
+            self.ticks = ticks = self.ticks + 1
+            t = ticks * tick_ns
+            if self._n == self._cap:
+                self._drop_half()
+            i = self._n
+            self._t[i] = t
+            self._torque[i] = out.sensor_torque_nm
+            self._angle[i] = out.encoder_angle_rad
+            self._n = i + 1
             for fn in self._after:
                 fn(t)
 
+    def _drop_half(self) -> None:
+        # Drop the older half; a sensor that lags further loses those ticks (a dropout).
+        half = self._cap // 2
+        for a in (self._t, self._torque, self._angle):
+            a[: self._cap - half] = a[half:]
+        self._base += half
+        self._n -= half
+
     def _record(self) -> None:
         if self._n == self._cap:
-            # Drop the older half; a sensor that lags further loses those ticks (a dropout).
-            half = self._cap // 2
-            for a in (self._t, self._torque, self._angle):
-                a[: self._cap - half] = a[half:]
-            self._base += half
-            self._n -= half
+            self._drop_half()
         i = self._n
         out = self.out
         self._t[i] = self.ticks * self.tick_ns
@@ -229,14 +238,17 @@ class SimMotorSpeedController(MotorSpeedController):
             self._hw.plant.command(torque_limit_nm=torque_nm)
 
     def _read(self) -> MotorStatus:
-        out = self._hw.out
-        return MotorStatus(
-            t_ns=self._hw.t_ns,
-            enabled=self._enabled,
-            fault=self._fault_code != 0,
-            fault_code=self._fault_code,
-            speed_rpm=out.motor_rad_s * RPM,
-            torque_nm=out.motor_torque_nm if self._enabled else 0.0,
+        hw = self._hw
+        out = hw.out
+        enabled = self._enabled
+        code = self._fault_code
+        return MotorStatus(  # positional (t_ns, enabled, fault, fault_code, speed, torque)
+            hw.ticks * hw.tick_ns,
+            enabled,
+            code != 0,
+            code,
+            out.motor_rad_s * RPM,
+            out.motor_torque_nm if enabled else 0.0,
         )
 
     def _reset_fault(self) -> None:
@@ -326,10 +338,14 @@ class SimEncoder(Encoder):
         self._offset += int(counts)
 
     def _read_counts(self) -> tuple[IntArray, IntArray]:
-        rows = self._hw.history(self._next_tick)
-        self._next_tick = self._hw.ticks + 1
-        t = self._hw.hist_t[rows].copy()
-        c = np.floor(self._hw.hist_angle[rows] * self._scale).astype(np.int64)
+        hw = self._hw
+        rows = hw.history(self._next_tick)
+        self._next_tick = hw.ticks + 1
+        t = hw.hist_t[rows].copy()
+        if t.shape[0] == 1:  # the every-tick case: one count, worked out as a Python float
+            count = math.floor(hw.hist_angle.item(rows.start) * self._scale) + self._offset
+            return t, np.array([count], dtype=np.int64)
+        c = np.floor(hw.hist_angle[rows] * self._scale).astype(np.int64)
         if self._offset:
             c += self._offset
         return t, c
@@ -416,6 +432,14 @@ class SimTorqueSensor(TorqueSensor):
         hw = self._hw
         rows = hw.history(self._next_tick)
         self._next_tick = hw.ticks + 1
+        i = rows.start
+        if rows.stop - i == 1 and i > 0 and self._fixture is None:
+            # The every-tick case: one new row after the previous one, in Python floats.
+            hist = hw.hist_torque
+            p0 = hist.item(i - 1)
+            torque = p0 + (hist.item(i) - p0) * self._frac
+            t = self._dt_ns + hw.hist_t.item(i)
+            return self._finish(t, torque)
         cur = self._shaft_torque(rows)
         n = cur.shape[0]
         if n == 0:
@@ -426,13 +450,18 @@ class SimTorqueSensor(TorqueSensor):
             if r0 >= 0
             else np.concatenate(([cur[0]], cur[:-1]))
         )
-        if n == 1:  # the every-tick case, with fewer array operations
+        if n == 1:  # one row, with fewer array operations
             p0 = float(prev[0])
             torque = p0 + (float(cur[0]) - p0) * self._frac
             t = self._dt_ns + int(hw.hist_t[rows.start])
         else:
             torque = (prev[:, None] + (cur - prev)[:, None] * self._frac).ravel()
             t = (hw.hist_t[rows][:, None] + self._dt_ns).ravel()
+        return self._finish(t, torque)
+
+    def _finish(self, t: IntArray, torque: np.ndarray) -> Block:
+        """Voltages of the sampled torques: transfer, noise, drift, dropouts."""
+        hw = self._hw
         v = self._true_cal.voltage_v(torque)
         if self._noise_v:
             v += self._noise(v.shape[0])

@@ -178,6 +178,13 @@ class Plant:
         self._cnt = np.zeros(1, dtype=np.int64)
         self._none = np.zeros(0)
         self._rec = np.zeros((0, L.NCH))
+        # What outputs() needs of the parameters, as Python floats (they never change).
+        p = self._p
+        self._k2, self._c2, self._k3, self._c3, self._gd = (
+            float(p[i]) for i in (L.K2, L.C2, L.K3, L.C3, L.GD)
+        )
+        self._gammas = (float(p[L.G1]), float(p[L.G2]), float(p[L.G3]))
+        self._on_rig = bool(p[L.TOPO] == L.TOPO_RIG)
 
     @property
     def t_s(self) -> float:
@@ -252,6 +259,22 @@ class Plant:
         Return the next free row. Rows are written every sample period of the plant's
         clock, as simulate() writes them; rows past the end of rec are not written.
         """
+        k = self._run(n_steps, rec, k_rec)
+        check_finite(self._y, self._t)
+        return k
+
+    def advance_outputs(self, n_steps: int) -> PlantOutputs:
+        """advance(n_steps) without recording, then outputs(): the bench's every tick.
+
+        One copy of the state serves both the finiteness check and the outputs.
+        """
+        self._run(n_steps, self._rec, 0)
+        y = self._y.tolist()
+        if not math.isfinite(sum(y)):
+            check_finite(self._y, self._t)
+        return self._outputs(y)
+
+    def _run(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
         self._t, k = run(
             self._y,
             self._d,
@@ -266,7 +289,6 @@ class Plant:
             self._none,
             self._none,
         )
-        check_finite(self._y, self._t)
         return int(k)
 
     def events(self) -> list[Event]:
@@ -279,35 +301,38 @@ class Plant:
         Plain Python on one list of the state: the bench reads this every tick, and calling
         the compiled torque functions from Python would cost more than the arithmetic.
         """
-        y = self._y.tolist()
-        d = self._d
-        p = self._p
+        return self._outputs(self._y.tolist())
+
+    def _outputs(self, y: list[float]) -> PlantOutputs:
+        d = self._d.tolist()
         g = int(d[L.D_GEAR])
-        gam = p[L.G1 + g] if g >= 0 else 1.0
-        rig = p[L.TOPO] == L.TOPO_RIG
+        gam = self._gammas[g] if g >= 0 else 1.0
+        gd = self._gd
         # eq. 9.5 (output shaft / torque-sensor shaft) and the k_3 half-shaft twist.
-        t_out = p[L.K2] * (y[L.TH_S] - p[L.GD] * y[L.TH_DOUT]) + p[L.C2] * (
-            y[L.W_S] - p[L.GD] * y[L.W_DOUT]
+        t_out = self._k2 * (y[L.TH_S] - gd * y[L.TH_DOUT]) + self._c2 * (
+            y[L.W_S] - gd * y[L.W_DOUT]
         )
-        t_half = p[L.K3] * (y[L.TH_DOUT] - y[L.TH_H]) + p[L.C3] * (y[L.W_DOUT] - y[L.W_H])
+        t_half = self._k3 * (y[L.TH_DOUT] - y[L.TH_H]) + self._c3 * (y[L.W_DOUT] - y[L.W_H])
+        rig = self._on_rig
+        # Positional, in field order: the every-tick call, and keywords cost more.
         return PlantOutputs(
-            t_s=self._t,
-            motor_rad_s=y[L.W_M],
-            sleeve_rad_s=y[L.W_S],
-            dog_rad_s=y[L.W_GIN] / gam,
-            ring_rad_s=y[L.W_R + max(g, 0)],
-            halfshaft_torque_nm=float(t_half),
-            output_torque_nm=float(t_out),
-            sleeve_travel_m=y[L.X_S],
-            stage=int(d[L.D_STAGE]),
-            substate=int(d[L.D_SUB]),
-            locked=bool(d[L.D_LOCK] > 0.0),
-            motor_torque_nm=float(d[L.D_TM]),
-            sensor_torque_nm=float(t_out),
+            self._t,  # t_s
+            y[L.W_M],  # motor_rad_s
+            y[L.W_S],  # sleeve_rad_s
+            y[L.W_GIN] / gam,  # dog_rad_s
+            y[L.W_R + max(g, 0)],  # ring_rad_s
+            t_half,  # halfshaft_torque_nm
+            t_out,  # output_torque_nm
+            y[L.X_S],  # sleeve_travel_m
+            int(d[L.D_STAGE]),  # stage
+            int(d[L.D_SUB]),  # substate
+            d[L.D_LOCK] > 0.0,  # locked
+            d[L.D_TM],  # motor_torque_nm
+            t_out,  # sensor_torque_nm
             # Vehicle: on the output shaft. Rig: on the brake shaft (ch. 7.2).
-            encoder_angle_rad=y[L.TH_H] if rig else y[L.TH_S],
-            encoder_rad_s=y[L.W_H] if rig else y[L.W_S],
-            shift_force=float(d[L.D_FDIR]),
+            y[L.TH_H] if rig else y[L.TH_S],  # encoder_angle_rad
+            y[L.W_H] if rig else y[L.W_S],  # encoder_rad_s
+            d[L.D_FDIR],  # shift_force
         )
 
 
