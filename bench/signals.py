@@ -7,6 +7,7 @@ SignalBlock. Gathering here keeps the per-tick cost to array stores, not objects
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -25,11 +26,14 @@ class ChannelBuffer:
         flush_ticks: int = 100,
     ) -> None:
         self._names = [n for n, _, _ in scalars]
+        self._width = len(self._names)
         self._units = {n: u for n, u, _ in scalars}
         self._plant = {n: p for n, _, p in scalars}
         self._n = flush_ticks
         self._t: list[int] = []
-        self._v: list[list[float]] = []  # one row per tick: appending is cheaper than arrays
+        # Every tick's values, row after row, as doubles: cheaper to extend than arrays, and
+        # cheaper to turn into one than a list of rows.
+        self._v = array("d")
         self._blocks: dict[str, tuple[str, list[np.ndarray], list[np.ndarray]]] = {
             n: (u, [], []) for n, u in blocks
         }
@@ -42,8 +46,10 @@ class ChannelBuffer:
 
     def add(self, t_ns: int, values: Sequence[float]) -> None:
         """One tick of every scalar channel, in ``names`` order."""
+        if len(values) != self._width:
+            raise ValueError(f"ChannelBuffer.add: {len(values)} values for {self._width} channels")
         self._t.append(t_ns)
-        self._v.append(values)  # type: ignore[arg-type]
+        self._v.extend(values)
         if len(self._t) == self._n:
             self.flush()
 
@@ -58,12 +64,12 @@ class ChannelBuffer:
         """Send what has been gathered, one SignalBlock per channel."""
         if self._t:
             t = np.array(self._t, dtype=np.int64)
-            cols = np.array(self._v, dtype=np.float64).T
+            # One row per channel, each row contiguous (the recorder keeps them).
+            cols = np.frombuffer(self._v, dtype=np.float64).reshape(len(t), self._width).T.copy()
             for j, name in enumerate(self._names):
-                values = cols[j].copy()
-                self._emit(SignalBlock(name, self._units[name], t, values, self._plant[name]))
+                self._emit(SignalBlock(name, self._units[name], t, cols[j], self._plant[name]))
             self._t = []
-            self._v = []
+            self._v = array("d")
         for name, (unit, ts, vs) in self._blocks.items():
             if ts:
                 self._emit(SignalBlock(name, unit, np.concatenate(ts), np.concatenate(vs)))

@@ -30,9 +30,6 @@ ENCODER_PPR = 1024  # Kuebler 05.2400.1122.1024 (model-notes "Rig facts")
 ENCODER_CPR = 4 * ENCODER_PPR  # x4 quadrature
 ENCODER_MAX_COUNT_RATE = 4 * 160_000  # 160 kHz max pulse frequency, x4 edges
 
-_min = np.minimum.reduce
-_max = np.maximum.reduce
-
 
 @dataclass(frozen=True, slots=True)
 class Block:
@@ -422,9 +419,11 @@ class TorqueSensor(ABC):
         x = v.values
         n = x.shape[0]
         torque = cal.torque_nm(x)
-        # The ufuncs' own reductions: the same values as x.min() and x.max(), without
-        # their Python wrappers (this runs every tick on a few samples).
-        if n and lo <= _min(x) and _max(x) <= hi:
+        # Python's min and max on a list: for the few samples of a tick cheaper than the
+        # array reductions; a NaN (which they may pass over) makes the sum NaN.
+        xs = x.tolist()
+        total = sum(xs)
+        if n and lo <= min(xs) and max(xs) <= hi and total == total:
             ok = np.empty(n, dtype=np.bool_)
             ok.fill(True)
             self._trk.out_of_range = False

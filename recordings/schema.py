@@ -6,6 +6,7 @@ agree. The descriptors live in a private pool so they cannot clash with other pr
 
 from __future__ import annotations
 
+import functools
 import struct
 from typing import Any
 
@@ -123,19 +124,28 @@ def _len_field(number: int, payload: bytes) -> bytes:
     return _varint(number << 3 | 2) + _varint(len(payload)) + payload
 
 
+_TAG_T_NS = _varint(3 << 3 | 2)
+_TAG_VALUES = _varint(4 << 3 | 2)
+
+
+@functools.lru_cache(maxsize=256)
+def _signal_head(channel: str, unit: str) -> bytes:
+    """Fields 1 and 2 of a SignalBlock: the same for every block of a channel."""
+    head = _len_field(1, channel.encode()) if channel else b""
+    return head + (_len_field(2, unit.encode()) if unit else b"")
+
+
 def encode_signal_block(
     channel: str, unit: str, t_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64]
 ) -> bytes:
     """Serialize one SignalBlock message."""
-    parts = []
-    if channel:
-        parts.append(_len_field(1, channel.encode()))
-    if unit:
-        parts.append(_len_field(2, unit.encode()))
-    if t_ns.size:
-        parts.append(_len_field(3, t_ns.astype("<i8", copy=False).tobytes()))
-        parts.append(_len_field(4, values.astype("<f8", copy=False).tobytes()))
-    return b"".join(parts)
+    head = _signal_head(channel, unit)
+    if not t_ns.size:
+        return head
+    t = t_ns.astype("<i8", copy=False).tobytes()
+    v = values.astype("<f8", copy=False).tobytes()
+    # Fields 3 and 4, length-delimited; each array copied once, into the joined message.
+    return b"".join((head, _TAG_T_NS, _varint(len(t)), t, _TAG_VALUES, _varint(len(v)), v))
 
 
 def decode_signal_block(

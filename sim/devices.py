@@ -341,10 +341,11 @@ class SimEncoder(Encoder):
         hw = self._hw
         rows = hw.history(self._next_tick)
         self._next_tick = hw.ticks + 1
+        i = rows.start
+        if rows.stop - i == 1:  # the every-tick case: one count, worked out as a Python float
+            count = math.floor(hw.hist_angle.item(i) * self._scale) + self._offset
+            return np.array([hw.hist_t.item(i)], dtype=np.int64), np.array([count], dtype=np.int64)
         t = hw.hist_t[rows].copy()
-        if t.shape[0] == 1:  # the every-tick case: one count, worked out as a Python float
-            count = math.floor(hw.hist_angle.item(rows.start) * self._scale) + self._offset
-            return t, np.array([count], dtype=np.int64)
         c = np.floor(hw.hist_angle[rows] * self._scale).astype(np.int64)
         if self._offset:
             c += self._offset
@@ -439,7 +440,18 @@ class SimTorqueSensor(TorqueSensor):
             p0 = hist.item(i - 1)
             torque = p0 + (hist.item(i) - p0) * self._frac
             t = self._dt_ns + hw.hist_t.item(i)
-            return self._finish(t, torque)
+            if self.offset_v or self._dropouts:
+                return self._finish(t, torque)
+            v = self._true_cal.voltage_v(torque)
+            if self._noise_v:
+                k = self._k
+                j = self._pool_i
+                if j + k > self._pool.shape[0]:
+                    v += self._noise(k)
+                else:
+                    self._pool_i = j + k
+                    v += self._pool[j : j + k]
+            return Block(t, v)
         cur = self._shaft_torque(rows)
         n = cur.shape[0]
         if n == 0:
@@ -475,8 +487,7 @@ class SimTorqueSensor(TorqueSensor):
             self._dropouts = [(a, b) for a, b in self._dropouts if b > hw.t_ns]
         return Block(t, v)
 
-    def _read_voltage(self) -> Block:
-        return self.sample_voltage()
+    _read_voltage = sample_voltage  # the driver's every-tick call, without a frame between
 
 
 # Assumed (the thesis states none): a hung mass and the bar ring after each change of load
