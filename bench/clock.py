@@ -68,7 +68,10 @@ class VirtualClock:
         """Step the hardware until its time reaches t_ns."""
         hw = self.hw
         while hw.ticks * hw.tick_ns < t_ns:  # hw.t_ns, without the property's call
-            self.tick()
+            if self.pace:
+                self.tick()
+            else:
+                hw.tick()  # what tick() does unpaced, one call fewer each tick
 
 
 class WallClock:

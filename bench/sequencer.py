@@ -198,8 +198,7 @@ class Sequencer:
         self.output_rpm = math.nan
         self.torque_t = np.zeros(0, dtype=np.int64)
         self.torque_nm = np.zeros(0)
-        self._torque_abs: np.ndarray | None = None  # |torque_nm| of this tick (None: empty)
-        self._torque_max = math.nan  # its largest value, NaN ignored
+        self._torque_max = math.nan  # largest |torque_nm| of this tick, NaN ignored
         self.valve_sensed: ValveState | None = None
         self._motor_status = rig.motor.read()
         sim = rig.hardware is not None
@@ -411,15 +410,17 @@ class Sequencer:
             self._crossing(c)
         torque_t, torque_nm = self.torque_t, self.torque_nm
         if torque_nm.shape[0]:
-            # fmax ignores the NaN of out-of-range samples (flagged by the sensor's health).
-            self._torque_abs = mag = np.abs(torque_nm)
-            self._torque_max = peak = float(_FMAX(mag))
+            # The largest magnitude, NaN (out-of-range samples, flagged by the sensor's
+            # health) ignored as fmax does. Without a NaN (the sum shows one) Python's max
+            # gives the same number, cheaper for a tick's few samples.
+            ts = torque_nm.tolist()
+            total = sum(ts)
+            peak = max(map(abs, ts)) if total == total else float(_FMAX(np.abs(torque_nm)))
+            self._torque_max = peak
             for c in check("shaft_torque_nm", peak):
                 self._crossing(c)
             # Staleness from the samples themselves (cheaper than a health record each tick).
             self._torque_last_ns = torque_t.item(torque_t.shape[0] - 1)
-        else:
-            self._torque_abs = None
         stale_s = (self.t_ns - self._torque_last_ns) / NS
         for c in check("telemetry_stale_s", max(stale_s, 0.0)):
             self._crossing(c, stale=True)
@@ -546,14 +547,7 @@ class Sequencer:
         elif step is _DETECT:
             det = self._detector
             assert det is not None
-            det.update_abs(
-                self.t_ns,
-                self.output_rpm - self.motor_rpm,
-                self.torque_t,
-                self._torque_abs,
-                self._torque_max,
-                self.valve_sensed,
-            )
+            self._detect(det, self.output_rpm - self.motor_rpm)
             if det.lock_ns is not None:
                 self._set_step(Step.HOLD)
             elif self._elapsed() > s.detect_timeout_s:
@@ -565,14 +559,7 @@ class Sequencer:
             assert det is not None and det.lock_ns is not None
             window_ns = min(s.hold_s, 0.2) * NS
             if self.t_ns <= det.lock_ns + window_ns:
-                det.update_abs(
-                    self.t_ns,
-                    math.nan,
-                    self.torque_t,
-                    self._torque_abs,
-                    self._torque_max,
-                    self.valve_sensed,
-                )
+                self._detect(det, math.nan)
             if (self.t_ns - det.lock_ns) / NS >= s.hold_s:
                 self._finish_engagement(det.result(), "")
         elif step is _COOL_DOWN:
@@ -582,6 +569,14 @@ class Sequencer:
                     self._set_step(Step.DONE)
                 else:
                     self._enter(Step.SPIN_UP)
+
+    def _detect(self, det: EngagementDetector, dspeed_rpm: float) -> None:
+        """Feed the detector this tick's readings (the torque's largest |value| from _watch)."""
+        torque = self.torque_nm
+        mag = np.abs(torque) if torque.shape[0] else None
+        det.update_abs(
+            self.t_ns, dspeed_rpm, self.torque_t, mag, self._torque_max, self.valve_sensed
+        )
 
     def _target_dspeed(self) -> float:
         if self._recovering:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +42,21 @@ def kernel_params(p: np.ndarray) -> tuple[float, ...]:
     faster than passing the array).
     """
     return tuple(float(v) for v in p)
+
+
+def _entry_point(args: tuple[Any, ...]) -> Callable[..., tuple[float, int]]:
+    """run() compiled for these arguments' types, called without numba's dispatcher.
+
+    The dispatcher matches the types of every argument on every call (the 113 parameters
+    included), about a microsecond that the bench's 1 kHz loop pays each tick for arguments
+    whose types never change. Falls back to run() itself when numba offers no such entry
+    (the JIT disabled, another numba).
+    """
+    try:
+        sig = tuple(run.typeof_pyval(a) for a in args)
+        return run.overloads[sig].entry_point  # type: ignore[attr-defined]
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return run
 
 
 def _record_every(p: np.ndarray, sample_period_s: float) -> int:
@@ -185,6 +201,12 @@ class Plant:
         )
         self._gammas = (float(p[L.G1]), float(p[L.G2]), float(p[L.G3]))
         self._on_rig = bool(p[L.TOPO] == L.TOPO_RIG)
+        self._fixed_run: Callable[..., tuple[float, int]] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_fixed_run"] = None  # a compiled entry point does not pickle; found anew
+        return state
 
     @property
     def t_s(self) -> float:
@@ -268,14 +290,24 @@ class Plant:
 
         One copy of the state serves both the finiteness check and the outputs.
         """
-        self._run(n_steps, self._rec, 0)
+        fixed = self._fixed_run
+        if fixed is None:
+            self._run(n_steps, self._rec, 0)  # compiled (or loaded) for these types by now
+            self._fixed_run = _entry_point(self._args(n_steps, self._rec, 0))
+        else:
+            self._t = fixed(*self._args(n_steps, self._rec, 0))[0]
         y = self._y.tolist()
         if not math.isfinite(sum(y)):
             check_finite(self._y, self._t)
         return self._outputs(y)
 
     def _run(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
-        self._t, k = run(
+        self._t, k = run(*self._args(n_steps, rec, k_rec))
+        return int(k)
+
+    def _args(self, n_steps: int, rec: np.ndarray, k_rec: int) -> tuple[Any, ...]:
+        """run()'s arguments: the plant's arrays, no shift schedule."""
+        return (
             self._y,
             self._d,
             self._pk,
@@ -289,7 +321,6 @@ class Plant:
             self._none,
             self._none,
         )
-        return int(k)
 
     def events(self) -> list[Event]:
         """Stage, lock and nudge events since the plant was made."""
