@@ -360,7 +360,8 @@ class Sequencer:
         counts = rig.encoder.read()
         self.output_rpm = output_rpm = rig.encoder.speed_rpm
         tq = rig.torque_sensor.read()
-        self.torque_t, self.torque_nm = tq.t_ns, tq.torque_nm
+        voltage = tq.voltage
+        self.torque_t, self.torque_nm = voltage.t_ns, tq.torque_nm
         valve = rig.valve
         self.valve_sensed = sensed = valve.sensed()
         self._motor_status = st
@@ -390,9 +391,8 @@ class Sequencer:
         buf = self._buf
         buf.add(t, vals)
         buf.add_block("encoder_counts", counts.t_ns, counts.values)
-        voltage = tq.voltage
         buf.add_block("torque_v", voltage.t_ns, voltage.values)
-        buf.add_block("torque_nm", tq.t_ns, tq.torque_nm)
+        buf.add_block("torque_nm", voltage.t_ns, tq.torque_nm)
 
     def _watch(self) -> None:
         """Limits and device health: trips and faults become stop requests."""

@@ -436,10 +436,10 @@ class SimTorqueSensor(TorqueSensor):
         i = rows.start
         if rows.stop - i == 1 and i > 0 and self._fixture is None:
             # The every-tick case: one new row after the previous one, in Python floats.
-            hist = hw.hist_torque
+            hist = hw._torque  # hist_torque and hist_t, without the properties' calls
             p0 = hist.item(i - 1)
             torque = p0 + (hist.item(i) - p0) * self._frac
-            t = self._dt_ns + hw.hist_t.item(i)
+            t = self._dt_ns + hw._t.item(i)
             if self.offset_v or self._dropouts:
                 return self._finish(t, torque)
             v = self._true_cal.voltage_v(torque)
