@@ -153,6 +153,10 @@ def main() -> None:
         if write_rrd_s is None
         else samples / _median(write_rrd_s),
         "rrd_first_call_samples_per_s": None if rrd_cold_s is None else samples / rrd_cold_s,
+        "rrd_first_call_s": rrd_cold_s,
+        "rrd_startup_s": None
+        if rrd_cold_s is None or rrd_s is None
+        else rrd_cold_s - _median(rrd_s),
         "repeats": args.repeats,
         "bytes_per_sample": size / samples,
     }
@@ -167,7 +171,8 @@ def main() -> None:
         print(
             f"mcap -> rrd, file to file: {_rates(samples, rrd_s)} M samples/s (target >= 5); "
             f"the first call of the process, starting Rerun's runtime: "
-            f"{samples / rrd_cold_s / 1e6:.2f}"
+            f"{samples / rrd_cold_s / 1e6:.2f} ({rrd_cold_s:.2f} s, of which about "
+            f"{rrd_cold_s - _median(rrd_s):.2f} s is the fixed start-up: import and first send)"
         )
         print(f"rrd writing alone, from the loaded recording: {_rates(samples, write_rrd_s)}")
     print(f"file: {size / samples:.2f} bytes per sample (16 raw)")
