@@ -612,11 +612,12 @@ def _summary_table(s: dict[str, Any], order: int) -> Table:
     table.add_column("quantity")
     table.add_column("value", justify="right")
     table.add_row("curve", _curve_text(s["coefficients"]))
-    for k, (c, u, k95) in enumerate(
-        zip(s["coefficients"], s["u_coefficients"], s["k95_coefficients"], strict=True)
-    ):
+    # Files written before the 95 % intervals were reported have no k95: shown without.
+    k95s = s.get("k95_coefficients") or [None] * len(s["coefficients"])
+    for k, (c, u, k95) in enumerate(zip(s["coefficients"], s["u_coefficients"], k95s, strict=True)):
         unit = "Nm" if k == 0 else f"Nm/V{k if k > 1 else ''}"
-        table.add_row(f"c{k} (± u; 95 % interval ± {k95:.3g} u)", f"{_num(c, u, 6)} {unit}")
+        label = f"c{k} (± u)" if k95 is None else f"c{k} (± u; 95 % interval ± {k95:.3g} u)"
+        table.add_row(label, f"{_num(c, u, 6)} {unit}")
     table.add_row("zero (T = 0) voltage", f"{_num(s['zero_v'], s['u_zero_v'], 5)} V")
     table.add_row("sensitivity at zero", f"{_num(s['sensitivity_nm_per_v'], None, 5)} Nm/V")
     table.add_row("R²", f"{s['r_squared']:.6f}")
@@ -627,12 +628,12 @@ def _summary_table(s: dict[str, Any], order: int) -> Table:
     u = s["expanded_uncertainty_k2_nm"]
     table.add_row("U (k = 2) of a reading at zero", f"{_num(u['at_zero'], None, 3)} Nm")
     table.add_row("U (k = 2) at full scale", f"{_num(u['at_full_scale'], None, 3)} Nm")
-    u95 = s["expanded_uncertainty_95_nm"]
+    u95 = s.get("expanded_uncertainty_95_nm")
     for where, key in (("at zero", "at_zero"), ("at full scale", "at_full_scale")):
-        table.add_row(
-            f"U95 (k = {u95['k_' + key]:.3g}) {where}",
-            f"{_num(u95[key], None, 3)} Nm",
-        )
+        if u95 is not None:
+            table.add_row(
+                f"U95 (k = {u95['k_' + key]:.3g}) {where}", f"{_num(u95[key], None, 3)} Nm"
+            )
     lo, hi = s["valid_range_v"]
     table.add_row("valid voltage range", f"{lo:.4g} - {hi:.4g} V")
     h, z, m = s["hysteresis"], s["zero_return"], s["model_choice"]

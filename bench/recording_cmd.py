@@ -217,7 +217,8 @@ def _view(rec: Recording | Path, save: Path | None) -> None:
     except RecordingError as exc:
         _fail(str(exc))
     except OSError as exc:
-        _fail(f"cannot write {target}: {exc.strerror}")
+        what = "write" if exc.filename is None or Path(exc.filename) == target else "read"
+        _fail(f"cannot {what} {exc.filename or target}: {exc.strerror or exc}")
 
 
 def recover_cmd(

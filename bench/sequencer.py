@@ -645,6 +645,11 @@ class Sequencer:
         """Valve released, motor ramped down and disabled; cannot be skipped, times out."""
         self._in_safe = True
         rig, rep = self.rig, self.safe
+
+        def problem(text: str) -> None:  # once each: a loop must not flood the reason
+            if text not in rep.problems:
+                rep.problems.append(text)
+
         self.t_ns = self.clock.now_ns()
         rep.started_ns = self.t_ns
         self.step = Step.SAFE
@@ -656,7 +661,7 @@ class Sequencer:
             try:
                 fn()
             except (DeviceError, OSError, ValueError) as exc:
-                rep.problems.append(f"safe state: {what} failed: {exc}")
+                problem(f"safe state: {what} failed: {exc}")
         deadline = self.t_ns + round(self.steps.stop_ramp_timeout_s * NS)
         valve_deadline = self.t_ns + round(_VALVE_SAFE_TIMEOUT_S * NS)
         next_t = self.t_ns
@@ -667,16 +672,19 @@ class Sequencer:
                 rig.service()
                 self._read()
             except Exception as exc:  # keep going: the timeout bounds this loop
-                rep.problems.append(f"safe state: reading the devices failed: {exc}")
+                problem(f"safe state: reading the devices failed: {exc}")
                 break
             if rep.entered_ns < 0 and self.valve_sensed is ValveState.RELEASE:
                 rep.entered_ns = self.t_ns
                 self._event(EventKind.info, "safe state entered", "valve released, motor to 0")
-            stopped = abs(self.motor_rpm) < _STANDSTILL_RPM or self._motor_status.fault
+            # A faulted or disabled drive (the I/O unit's watchdog disables an analog one)
+            # cannot ramp: the motor coasts, and waiting for standstill would only time out.
+            st = self._motor_status
+            stopped = abs(self.motor_rpm) < _STANDSTILL_RPM or st.fault or not st.enabled
             released = rep.entered_ns >= 0 or self.t_ns >= valve_deadline
             if (stopped and released) or self.t_ns >= deadline:
                 if not stopped:
-                    rep.problems.append(
+                    problem(
                         f"safe state: motor still at {self.motor_rpm:.0f} rpm after "
                         f"{self.steps.stop_ramp_timeout_s:g} s; disabled anyway"
                     )
@@ -686,20 +694,20 @@ class Sequencer:
                 try:
                     rig.motor.disable()
                 except (DeviceError, OSError) as exc:
-                    rep.problems.append(f"safe state: motor disable failed: {exc}")
+                    problem(f"safe state: motor disable failed: {exc}")
             next_t += self.clock.tick_ns
             try:
                 self.clock.wait_until(next_t)
             except Exception as exc:
-                rep.problems.append(f"safe state: clock failed: {exc}")
+                problem(f"safe state: clock failed: {exc}")
                 break
         try:
             rig.motor.disable()
             disabled = True
         except (DeviceError, OSError) as exc:
-            rep.problems.append(f"safe state: motor disable failed: {exc}")
+            problem(f"safe state: motor disable failed: {exc}")
         if rep.entered_ns < 0:
-            rep.problems.append("safe state: the valve's pressure switch never showed 'release'")
+            problem("safe state: the valve's pressure switch never showed 'release'")
         rep.complete_ns = self.t_ns
         self._event(
             EventKind.info,

@@ -207,13 +207,14 @@ def read(
     blocks: dict[str, list[SignalBlock]] = {}
     events: list[Event] = []
     results: list[ResultRow] = []
-    early: Metadata | None = None
+    early, seen = Metadata(), 0
     for _, s in walker.samples():
         if isinstance(s, SignalBlock):
             blocks.setdefault(s.topic, []).append(s)
             if on_block is not None:
-                if early is None:
-                    early = _provenance(walker.w)[0]
+                if len(walker.w.metadata) != seen:  # the writer puts them first; recover last
+                    seen = len(walker.w.metadata)
+                    early = _provenance(walker.w, report=False)[0]
                 on_block(s, early)
         elif isinstance(s, Event):
             events.append(s)
@@ -266,7 +267,7 @@ def read(
     )
 
 
-def _provenance(w: _Walk) -> tuple[Metadata, list[RunStatus]]:
+def _provenance(w: _Walk, *, report: bool = True) -> tuple[Metadata, list[RunStatus]]:
     meta = Metadata()
     statuses: list[RunStatus] = []
     for m in w.metadata:
@@ -278,7 +279,8 @@ def _provenance(w: _Walk) -> tuple[Metadata, list[RunStatus]]:
             elif m.name == codec.STATUS_RECORD:
                 statuses.append(RunStatus.from_record(m.metadata))
         except (KeyError, ValueError) as exc:
-            w.state.problems.append(f"metadata record {m.name!r} unreadable ({exc})")
+            if report:
+                w.state.problems.append(f"metadata record {m.name!r} unreadable ({exc})")
     return meta, statuses
 
 

@@ -103,16 +103,21 @@ class _Sender:
             self.rec.save(str(self.out), default_blueprint=blueprint(self.rr))
 
     def block(self, block: SignalBlock, meta: Metadata) -> None:
-        """Take one block of a channel (any length); send whole chunks of it on."""
+        """Take one block of a channel (any length); send whole chunks of it on.
+
+        Until the run record is known (a recovered file carries it at the end) blocks are
+        only collected: the stream's id comes from it.
+        """
         if not len(block):
             return
-        self.open(meta)
+        if meta.start_time_ns:
+            self.open(meta)
         path = entity_path(block)
         ts, vs, n = self._pending.get(path, ([], [], 0))
         ts.append(block.t_ns)
         vs.append(block.values)
         n += len(block)
-        if n < self.chunk_rows:
+        if n < self.chunk_rows or self.rec is None:
             self._pending[path] = (ts, vs, n)
             return
         t, v = np.concatenate(ts), np.concatenate(vs)
@@ -149,9 +154,12 @@ class _Sender:
         rec.flush()
         return self.rows
 
-    def close(self) -> None:
+    def close(self, *, failed: bool = False) -> None:
+        """Disconnect; after a failure, remove the half-written file."""
         if self.rec is not None:
             self.rec.disconnect()
+            if failed:
+                self.out.unlink(missing_ok=True)
 
     def _scalars(self, path: str, t_ns: np.ndarray, values: np.ndarray) -> None:
         self.rows[path] = self.rows.get(path, 0) + _scalars(self.rec, self.rr, path, t_ns, values)
@@ -163,9 +171,12 @@ def export_rrd(recording: Recording, out: str | Path) -> dict[str, int]:
     try:
         for block in recording.channels():
             sender.block(block, recording.metadata)
-        return sender.finish(recording)
-    finally:
-        sender.close()
+        rows = sender.finish(recording)
+    except BaseException:
+        sender.close(failed=True)
+        raise
+    sender.close()
+    return rows
 
 
 def convert(path: str | Path, out: str | Path) -> tuple[Recording, dict[str, int]]:
@@ -182,10 +193,7 @@ def convert(path: str | Path, out: str | Path) -> tuple[Recording, dict[str, int
         recording = read(path, on_block=sender.block)
         rows = sender.finish(recording)
     except BaseException:
-        started = sender.rec is not None
-        sender.close()
-        if started:  # the half-written .rrd of a file that turned out not to be one
-            out.unlink(missing_ok=True)
+        sender.close(failed=True)  # no half-written .rrd of a file that was not one
         raise
     sender.close()
     return recording, rows

@@ -12,6 +12,7 @@ import math
 import struct
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,6 +122,10 @@ class IoUnit:
             )
         self._offset_ns = self._now_ns() - unit_t
         self.version = UnitVersion((pmaj, pmin), (fmaj, fmin, fpat), n_adc, adc_hz, cnt_hz)
+        # A session starts cleared: the last host's close stopped its heartbeat, so the unit
+        # has tripped since and holds its outputs safe. CLEAR changes no output; it only lets
+        # this session command them (a no-op when the unit is idle).
+        self._request(c.CLEAR, b"")
         self.heartbeat()
         self._request(c.STREAM, bytes((c.STREAM_ADC | c.STREAM_COUNTER | c.STREAM_STATUS,)))
         return self.version
@@ -174,6 +179,15 @@ class IoUnit:
     def command(self, msg_type: int, payload: bytes) -> c.Frame:
         """Send a command and wait for its ACK; DeviceRejected on an ERROR reply."""
         return self._request(msg_type, payload)
+
+    def command_safe(self, msg_type: int, payload: bytes, held: Callable[[], bool]) -> None:
+        """A command toward the safe state: done if the unit refuses it after a watchdog
+        trip but already holds what it asks (``held()``, from the outputs it reports)."""
+        try:
+            self._request(msg_type, payload)
+        except DeviceRejected as e:
+            if e.code != c.E_WATCHDOG or not held():
+                raise
 
     def take_adc(self, channel: int) -> list[tuple[int, int, int, tuple[int, ...]]]:
         """ADC blocks (t0 bench ns, period ns, flags, codes) of a channel since the last call."""
@@ -313,20 +327,18 @@ class IoValve(PneumaticValve):
             state, 0
         )
         mask = (1 << DO_ENGAGE) | (1 << DO_RELEASE)
-        try:
-            self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(mask, value))
-        except DeviceRejected as e:
-            # After a watchdog trip the unit holds the valve released itself and refuses
-            # outputs until CLEAR: a release is then already done, anything else is not.
-            held = self._unit.do_state
-            if (
-                e.code == c.E_WATCHDOG
-                and state is ValveState.RELEASE
-                and held is not None
-                and held & mask == value
-            ):
-                return
-            raise
+        unit = self._unit
+        # After a watchdog trip the unit holds the valve released itself and refuses
+        # outputs until CLEAR: a release is then already done, anything else is not.
+        unit.command_safe(
+            c.SET_DO,
+            c.SET_DO_FMT.pack(mask, value),
+            lambda: (
+                state is ValveState.RELEASE
+                and unit.do_state is not None
+                and unit.do_state & mask == value
+            ),
+        )
 
     def _sensed(self) -> ValveState | None:
         self._unit.service()
@@ -439,11 +451,23 @@ class AnalogMotorController(MotorSpeedController):
         self._enabled = True
 
     def _disable(self) -> None:
-        self._unit.command(c.SET_DO, c.SET_DO_FMT.pack(1 << DO_DRIVE_ENABLE, 0))
+        unit = self._unit
+        # After a watchdog trip the unit has cleared the enable output itself.
+        unit.command_safe(
+            c.SET_DO,
+            c.SET_DO_FMT.pack(1 << DO_DRIVE_ENABLE, 0),
+            lambda: unit.do_state is not None and not unit.do_state >> DO_DRIVE_ENABLE & 1,
+        )
         self._enabled = False
 
     def _set_speed(self, speed_rpm: float) -> None:
-        self._unit.command(c.SET_DAC, c.SET_DAC_FMT.pack(0, speed_rpm / self._rpm_per_v))
+        unit = self._unit
+        # After a watchdog trip the unit has set the setpoint DAC to 0 V itself.
+        unit.command_safe(
+            c.SET_DAC,
+            c.SET_DAC_FMT.pack(0, speed_rpm / self._rpm_per_v),
+            lambda: speed_rpm == 0.0 and unit.status is not None and unit.status.dac0_v == 0.0,
+        )
 
     def _set_torque_limit(self, torque_nm: float) -> None:
         pass

@@ -92,7 +92,9 @@ class IoUnitEmulator:
         self.disconnect()
 
     def _close_fds(self) -> None:
-        with self._wlock:
+        # Under the hardware lock too: a tick reading the terminal must not see it closed
+        # (or its fd number reused) halfway. Lock order as everywhere: hw.lock, then _wlock.
+        with self.hw.lock, self._wlock:
             if self._closed:
                 return
             self._closed = True

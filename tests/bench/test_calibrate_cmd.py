@@ -84,6 +84,27 @@ def test_show_and_check(tmp_path: Path) -> None:
     assert ok.exit_code == 0 and "ok" in ok.stdout
 
 
+def test_show_of_a_file_written_before_the_95_percent_intervals(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import calibration.file as cf
+
+    new_keys = ("k95_coefficients", "k95_zero_v", "expanded_uncertainty_95_nm")
+    plain = cf.fit_summary
+
+    def older(fit):  # type: ignore[no-untyped-def]
+        return {k: v for k, v in plain(fit).items() if k not in new_keys}
+
+    monkeypatch.setattr(cf, "fit_summary", older)
+    out = tmp_path / "old.json"
+    assert runner.invoke(app, ["calibrate", "fit", "--example", "--out", str(out)]).exit_code == 0
+    monkeypatch.undo()
+    assert not set(new_keys) & set(json.loads(out.read_text())["summary"])
+    shown = runner.invoke(app, ["calibrate", "show", str(out)])
+    assert shown.exit_code == 0, shown.output
+    assert "25.245" in shown.stdout and "U (k = 2)" in shown.stdout and "U95" not in shown.stdout
+
+
 @pytest.mark.parametrize(
     ("csv", "message"),
     [

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import bench.rig
 from bench.run import RunInputError, RunResult, run_sequence
 from bench.sequencer import (
     EXIT_ABORTED,
@@ -156,18 +157,25 @@ def test_watchdog(tmp_path: Path) -> None:
     _check_safe(res, RunState.tripped, "watchdog: the control loop stalled", EXIT_FAULT)
 
 
-def test_io_unit_watchdog_trip_is_a_device_fault(tmp_path: Path) -> None:
+@pytest.mark.parametrize("transport", ["canopen", "analog"])
+def test_io_unit_watchdog_trip_is_a_device_fault(tmp_path: Path, transport: str) -> None:
     # On the emulated rig (real driver, pseudo-terminal): the host stops its heartbeat, the
-    # unit's own watchdog releases the valve; the host must stop the run, not carry on.
+    # unit's own watchdog releases the valve; the host must stop the run, not carry on. With
+    # the analog drive the unit also disables it and zeroes the setpoint DAC: the safe
+    # state's release, zero and disable are then already done (the unit refuses them), and
+    # the motor coasts.
     def silence(s: Sequencer) -> None:
         s.rig.io_unit.heartbeat = lambda: None  # type: ignore[method-assign, union-attr]
 
+    rig = tmp_path / "rig.toml"
+    text = (Path(bench.rig.__file__).parent / "rigs" / "emulated.toml").read_text("utf-8")
+    rig.write_text(text.replace('transport = "canopen"', f'transport = "{transport}"'), "utf-8")
     seq = tmp_path / "seq.toml"
     seq.write_text(SHORT, encoding="utf-8")
-    res = run_sequence(seq, "emulated", out=tmp_path / "run.mcap", on_tick=_at(1.0, silence))
+    res = run_sequence(seq, str(rig), out=tmp_path / "run.mcap", on_tick=_at(1.0, silence))
     _check_safe(
         res, RunState.tripped, "device fault: LinkLost: io_unit: the unit's watchdog tripped",
-        EXIT_FAULT,
+        EXIT_FAULT, ramped=transport == "canopen",
     )  # fmt: skip
     trip = read(res.recording).status.t_ns / 1e9  # type: ignore[arg-type]
     assert 1.0 + 0.25 <= trip <= 1.0 + 0.25 + 1.0  # watchdog_s after the last heartbeat, then safe

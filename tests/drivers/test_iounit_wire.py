@@ -61,10 +61,10 @@ def _ticks(link: Link, n: int) -> None:
         link.unit.service()
 
 
-def test_connect_sends_hello_heartbeat_stream(link: Link) -> None:
+def test_connect_sends_hello_clear_heartbeat_stream(link: Link) -> None:
     types = [f.type for f in link.emu.received]
-    assert types[:3] == [c.HELLO, c.HEARTBEAT, c.STREAM]
-    assert link.emu.received[2].payload == bytes((0x07,))
+    assert types[:4] == [c.HELLO, c.CLEAR, c.HEARTBEAT, c.STREAM]
+    assert link.emu.received[3].payload == bytes((0x07,))
     assert link.unit.version is not None and link.unit.version.protocol == (1, 0)
 
 
@@ -185,3 +185,22 @@ def test_host_stall_longer_than_the_link_timeout_is_not_a_lost_link(link: Link) 
     finally:
         late.join()
     assert link.unit.last_counter_ns >= link.hw.t_ns - link.hw.tick_ns
+
+
+def test_a_new_session_after_the_last_hosts_close_can_command(link: Link) -> None:
+    # Closing stops the heartbeat: the unit trips and holds its outputs safe. The next
+    # session on the same unit (a real unit outlives the host process) clears it at connect.
+    link.unit.close()
+    for _ in range(400):
+        link.hw.tick()
+    assert link.emu._wd_state == c.WD_TRIPPED
+    second = IoUnit(link.emu.port, link.hw.now_ns, timeout_s=0.3, link_timeout_s=0.3)
+    try:
+        second.connect()
+        for _ in range(20):
+            link.hw.tick()
+            second.service()  # no stale trip reported against this session
+        IoValve(second).engage()
+        assert link.sim_valve.commanded == ValveState.ENGAGE
+    finally:
+        second.close()

@@ -126,6 +126,36 @@ def test_rrd_export_opens_with_rerun_and_holds_every_entity(
     assert {k: v for k, v in rows.items() if k != "/results/table"} == found
 
 
+def test_rrd_recording_id_waits_for_the_run_record(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A recovered file carries its metadata after the samples: the blocks the reader hands
+    # on early come with no run record yet. The stream is named from the run record all the
+    # same, as when the loaded recording is exported.
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from recordings import reader, rerun_export
+    from recordings.types import Metadata
+
+    path = tmp_path / "run.mcap"
+    write_run(path)
+    rerun_export.export_rrd(read(path), tmp_path / "loaded.rrd")
+    real = reader._provenance
+
+    def late(w, *, report=True):  # type: ignore[no-untyped-def]
+        return real(w) if report else (Metadata(), [])
+
+    monkeypatch.setattr(reader, "_provenance", late)
+    monkeypatch.setattr(rerun_export, "CHUNK_ROWS", 1000)
+    rerun_export.convert(path, tmp_path / "streamed.rrd")
+    ids = [
+        RrdReader(tmp_path / f"{name}.rrd").recordings()[0].recording_id
+        for name in ("loaded", "streamed")
+    ]
+    assert ids[0] == ids[1] and not ids[0].startswith(str(tmp_path))
+
+
 def test_without_rerun_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
     from recordings import rerun_export
 
