@@ -251,3 +251,30 @@ def test_stuck_valve_does_not_move(simrig: rigmod.Rig) -> None:
     v.release()
     run(simrig, 0.2)
     assert v.sensed() == ValveState.ENGAGE
+
+
+def test_the_every_tick_entry_point_steps_as_the_dispatcher_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Plant.advance_outputs calls the kernel through numba's compiled entry point, or
+    # through run() itself when numba offers none: both paths give the same trajectory.
+    import importlib
+    import pickle
+
+    from sim.simulate import Plant, PlantOutputs
+
+    simulate = importlib.import_module("sim.simulate")  # the package's simulate() shadows it
+
+    def trajectory(plant: Plant) -> list[PlantOutputs]:
+        plant.command(motor_speed_rpm=530.0, shift_force=1.0)
+        return [plant.advance_outputs(50) for _ in range(300)]
+
+    kw = {"topology": "rig", "synchronizer": "unilateral", "motor_rpm": 500.0}
+    direct = Plant(**kw)
+    first = trajectory(direct)
+    assert direct._fixed_run is not None and direct._fixed_run is not simulate.run
+    monkeypatch.setattr(simulate, "_entry_point", lambda _args: simulate.run)
+    via_dispatcher = Plant(**kw)
+    assert trajectory(via_dispatcher) == first
+    assert via_dispatcher._fixed_run is simulate.run
+    assert pickle.loads(pickle.dumps(direct))._fixed_run is None  # found anew after a pickle
