@@ -127,12 +127,10 @@ class FitResult:
 
     def k95_reading(self, voltage_v: float) -> float:
         """Coverage factor of a 95 % interval for a torque read at this voltage."""
-        s2 = self.residual_std_nm**2
-        tot = float(poly.reading_variance_nm2(self.coefficients, self.covariance, 0.0, voltage_v))
-        stat = float(
-            poly.reading_variance_nm2(self.coefficients, self.covariance_stat, 0.0, voltage_v)
-        )
-        return coverage_factor_95(self.dof, tot + s2, stat + s2)
+        c, s = self.coefficients, self.residual_std_nm  # s^2 shares the fit's dof
+        tot = float(poly.reading_variance_nm2(c, self.covariance, s, voltage_v))
+        stat = float(poly.reading_variance_nm2(c, self.covariance_stat, s, voltage_v))
+        return coverage_factor_95(self.dof, tot, stat)
 
 
 def coverage_factor_95(dof: int, var_total: float, var_stat: float) -> float:

@@ -165,16 +165,16 @@ class IoUnit:
             if time.monotonic() - self._last_rx_wall > self._link_timeout_s:
                 raise LinkLost(self.name, f"nothing from the unit for {self._link_timeout_s:g} s")
         st = self.status
-        if st is not None and st.watchdog == c.WD_TRIPPED and not self._trip_reported:
-            # Reported once: the run stops on it, and its safe state still needs the link.
-            self._trip_reported = True
-            raise LinkLost(
-                self.name,
-                f"the unit's watchdog tripped (no heartbeat within {self._watchdog_ms} ms): "
-                "it has released the valve and disabled its outputs",
-            )
-        if st is not None and st.watchdog != c.WD_TRIPPED:
-            self._trip_reported = False
+        if st is not None:
+            tripped, reported = st.watchdog == c.WD_TRIPPED, self._trip_reported
+            self._trip_reported = tripped
+            if tripped and not reported:
+                # Reported once: the run stops on it, and its safe state still needs the link.
+                raise LinkLost(
+                    self.name,
+                    f"the unit's watchdog tripped (no heartbeat within {self._watchdog_ms} ms): "
+                    "it has released the valve and disabled its outputs",
+                )
 
     def command(self, msg_type: int, payload: bytes) -> c.Frame:
         """Send a command and wait for its ACK; DeviceRejected on an ERROR reply."""
