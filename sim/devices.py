@@ -76,6 +76,7 @@ class SimHardware:
         self.lock = threading.RLock()  # emulator threads command devices between ticks
         self.ticks = 0
         self.out: PlantOutputs = plant.outputs()
+        self._inputs: list[Callable[[int], None]] = []
         self._before: list[Callable[[int], None]] = []
         self._after: list[Callable[[int], None]] = []
         self._cap = max(64, history_ticks)
@@ -99,6 +100,16 @@ class SimHardware:
         """A generator of its own for one device (next child of the seed)."""
         return np.random.default_rng(self._seeds.spawn(1)[0])
 
+    def take_inputs(self, fn: Callable[[int], None]) -> None:
+        """Call fn(t_ns) first in each tick: emulators take in what the host has sent.
+
+        Before the devices' before_tick hooks, so a command the host sent before a tick
+        acts in that tick whether an emulator's thread took it in between ticks or the
+        tick did. Otherwise the outcome would hang on thread timing (a drive ramping
+        toward the new setpoint one tick early or late).
+        """
+        self._inputs.append(fn)
+
     def before_tick(self, fn: Callable[[int], None]) -> None:
         """Call fn(t_ns) before each step: devices put their commands on the Plant."""
         self._before.append(fn)
@@ -112,6 +123,8 @@ class SimHardware:
         with self.lock:
             tick_ns = self.tick_ns
             t = self.ticks * tick_ns
+            for fn in self._inputs:
+                fn(t)
             for fn in self._before:
                 fn(t)
             # Plant.step without its per-call check of dt (checked once, in __init__).

@@ -8,7 +8,9 @@ ADC channel, analog motor setpoint on a DAC) are thin layers over it.
 
 from __future__ import annotations
 
+import io
 import math
+import select
 import struct
 import time
 from collections import deque
@@ -34,6 +36,8 @@ from drivers.errors import CrcError, DeviceRejected, DeviceTimeout, LinkLost, Pr
 from drivers.iounit import codec as c
 
 CRC_ERRORS_TO_FAIL = 10  # this many in a row and the link is not trusted any more
+_READ_CHUNK = 65536  # bytes per read call
+_WAIT_S = 0.002  # how long a waiting read sleeps on the port at most
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,9 +85,7 @@ class IoUnit:
         self._watchdog_ms = round(watchdog_s * 1000)
         self._link_timeout_s = link_timeout_s
         try:
-            self._ser = serial.Serial(
-                port, baudrate=baudrate, timeout=0.002, write_timeout=timeout_s
-            )
+            self._ser = serial.Serial(port, baudrate=baudrate, timeout=0, write_timeout=timeout_s)
         except (serial.SerialException, OSError) as e:
             raise LinkLost(name, f"cannot open {port}: {e}") from e
         self.port = port
@@ -244,15 +246,15 @@ class IoUnit:
             self._pump(wait=True)
 
     def _pump(self, *, wait: bool) -> bool:
+        # The port reads without blocking (timeout 0): the read's poll is what moves bytes
+        # still in the kernel's tty buffer into reach. ``in_waiting`` (TIOCINQ) does not,
+        # so on a pseudo-terminal a frame written before this call could look absent for
+        # milliseconds on a busy machine, which is a hundred ticks of simulated bench time.
         try:
-            n = self._ser.in_waiting
-            if n == 0 and not wait:
-                return False
-            data = self._ser.read(max(1, n))
-            if data:
-                n = self._ser.in_waiting
-                if n:
-                    data += self._ser.read(n)
+            data = self._ser.read(_READ_CHUNK)
+            if not data and wait:
+                self._wait_readable(_WAIT_S)
+                data = self._ser.read(_READ_CHUNK)
         except (serial.SerialException, OSError, TypeError) as e:
             # TypeError: pyserial's read on a port whose fd vanished under it.
             raise LinkLost(self.name, f"read from {self.port} failed: {e}") from e
@@ -269,6 +271,15 @@ class IoUnit:
             self._crc_run = 0
             self._dispatch(f)
         return True
+
+    def _wait_readable(self, timeout_s: float) -> None:
+        """Sleep until the port has bytes, at most timeout_s."""
+        try:
+            fd = self._ser.fileno()
+        except (AttributeError, io.UnsupportedOperation):  # a port without a descriptor
+            time.sleep(timeout_s)
+            return
+        select.select([fd], [], [], timeout_s)
 
     def _dispatch(self, f: c.Frame) -> None:
         if self._rx_seq is not None:

@@ -5,11 +5,12 @@ keeps its NMT state; this class adds the drive: the CiA 402 state machine on the
 controlword, the profile-velocity setpoint into SimMotorSpeedController, TPDOs from the
 simulated motor after every hardware tick, EMCYs on faults.
 
-Time: the bench clock steps the hardware. Before each tick the emulator takes every
-frame waiting on its bus (under the hardware's lock), so a command the host sent before
-the tick acts in that tick; between ticks a thread polls the bus every ``poll_s`` so that
-SDO transfers and state changes (which the host waits for) are answered while nobody
-ticks. Both run under ``hw.lock``: no frame is half-handled when a tick starts.
+Time: the bench clock steps the hardware. First in each tick (``take_inputs``, before
+the simulated motor's ramp) the emulator takes every frame waiting on its bus, so a
+command the host sent before the tick acts in that tick; between ticks a thread polls
+the bus every ``poll_s`` so that SDO transfers and state changes (which the host waits
+for) are answered while nobody ticks. Both run under ``hw.lock``: no frame is
+half-handled when a tick starts.
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ class Cia402Emulator:
         with hw.lock:
             self.node.nmt.send_command(0x81)  # reset: boot-up message
             self.node.nmt.send_command(0x80)  # -> pre-operational
-        hw.before_tick(self._before_tick)
+        hw.take_inputs(self._before_tick)
         hw.after_tick(self._after_tick)
         self._thread = threading.Thread(target=self._run, name="cia402-emulator", daemon=True)
         self._thread.start()

@@ -75,6 +75,7 @@ class IoUnitEmulator:
         self.received: list[c.Frame] = []  # every command, for wire-level tests
         self._stop = threading.Event()
         self._closed = False
+        hw.take_inputs(self._on_tick_start)
         hw.after_tick(self._on_tick)
         self._thread = threading.Thread(target=self._run, name="io-unit-emulator", daemon=True)
         self._thread.start()
@@ -146,10 +147,11 @@ class IoUnitEmulator:
     def _receive(self) -> bool:
         """Take in and act on all the host has sent; False once the terminal is gone.
 
-        Called by the thread and at the start of every tick, both under the hardware's
-        lock (one decoder, one order). Reading at the tick is what firmware does with its
-        UART buffer in the 1 kHz interrupt: a heartbeat the host sent before a tick counts
-        at that tick, however late a busy machine would have woken the thread.
+        Called by the thread and first in every tick (``take_inputs``, before the devices
+        act), both under the hardware's lock (one decoder, one order). Reading at the tick
+        is what firmware does with its UART buffer at the start of the 1 kHz interrupt: a
+        heartbeat or command the host sent before a tick counts at that tick, however late
+        a busy machine would have woken the thread.
         """
         with self.hw.lock:
             while True:
@@ -243,8 +245,10 @@ class IoUnitEmulator:
 
     # --- the 1 kHz interrupt ----------------------------------------------------------
 
-    def _on_tick(self, t_ns: int) -> None:
+    def _on_tick_start(self, t_ns: int) -> None:
         self._receive()
+
+    def _on_tick(self, t_ns: int) -> None:
         if self._wd_state == c.WD_ARMED and t_ns - self._last_hb_ns > self._wd_ms * 1_000_000:
             self._wd_state = c.WD_TRIPPED
             self._set_do(SAFE_DO)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -10,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -41,7 +41,8 @@ def test_default_sequence_end_to_end(rig: str, tmp_path: Path) -> None:
     expected = [(c.motor_rpm, c.signed_dspeed_rpm) for c in load().conditions()]
     got = [(r.values["motor_rpm"], r.values["dspeed_rpm"]) for r in o.rows]
     assert got == expected
-    assert all(r.values["engaged"] == 1.0 for r in o.rows)
+    not_engaged = [(r.engagement, r.reason) for r in o.rows if r.values["engaged"] != 1.0]
+    assert not_engaged == []
     rec = read(tmp_path / "run.mcap")
     assert rec.finished and rec.status.state is RunState.completed
     assert [(r.values["motor_rpm"], r.values["dspeed_rpm"]) for r in rec.results] == expected
@@ -50,6 +51,30 @@ def test_default_sequence_end_to_end(rig: str, tmp_path: Path) -> None:
     # The plant's truth rides along for simulated rigs; the sensors' view is the signals.
     assert {"sleeve_travel_m", "stage"} <= set(rec.plant)
     assert {"torque_nm", "encoder_speed_rpm", "valve_state"} <= set(rec.signals)
+
+
+TWO = FIVE.replace("[25.0, 30.0, 35.0, 40.0, 45.0]", "[15.0, 30.0]").replace("five", "two")
+
+
+def test_the_emulated_rig_runs_the_same_whatever_the_threads_timing(tmp_path: Path) -> None:
+    # The drivers talk to the emulators over a pseudo-terminal and a virtual CAN bus, with
+    # the emulators' threads answering between ticks. On the bench clock none of that
+    # timing may show: two runs of one sequence record the same samples to the bit.
+    seq = tmp_path / "two.toml"
+    seq.write_text(TWO, encoding="utf-8")
+    recs = []
+    for name in ("a", "b"):
+        res = run_sequence(seq, "emulated", out=tmp_path / f"{name}.mcap")
+        assert res.outcome.status.state is RunState.completed, res.outcome.status
+        recs.append(read(tmp_path / f"{name}.mcap"))
+    a, b = recs
+    assert [r.values for r in a.results] == [r.values for r in b.results]
+    for group in ("signals", "plant"):
+        ga, gb = getattr(a, group), getattr(b, group)
+        assert set(ga) == set(gb)
+        for k in ga:
+            assert np.array_equal(ga[k].t_ns, gb[k].t_ns), k
+            assert np.array_equal(ga[k].values, gb[k].values, equal_nan=True), k
 
 
 def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(tmp_path: Path) -> None:
@@ -128,4 +153,3 @@ def test_cli_run_help_documents_the_exit_codes() -> None:
     res = runner.invoke(app, ["run", "--help"])
     assert res.exit_code == 0
     assert "Exit codes" in res.stdout
-    assert json.dumps  # the module imports stay used

@@ -110,6 +110,26 @@ def test_target_velocity_frame_acts_in_the_next_tick(link: Link) -> None:
     assert st.speed_rpm > 250.0  # spun up (the rig loop overshoots; physics, not the wire)
 
 
+def test_a_setpoint_ramps_in_the_next_tick_whoever_takes_the_frame_in(link: Link) -> None:
+    # The emulator's thread takes frames between ticks, and the tick takes what the thread
+    # has not. Either way the drive's ramp must act on the new setpoint in the next tick,
+    # or a run's trajectory would hang on thread timing (and differ on a busy machine).
+    link.drv.enable()
+    step = 2000.0 * link.hw.tick_s  # the drive's ramp per tick
+    start = link.motor._ramp_rpm
+    link.emu._stop.set()
+    link.emu._thread.join(timeout=2.0)
+    assert not link.emu._thread.is_alive()
+    link.drv.set_speed_rpm(start + 100.0)
+    link.ticks(1)  # only the tick took the frame in
+    assert link.motor._ramp_rpm == pytest.approx(start + step)
+    link.drv.set_speed_rpm(start - 100.0)
+    with link.hw.lock:
+        link.emu._drain()  # what the thread does between ticks
+    link.ticks(1)
+    assert link.motor._ramp_rpm == pytest.approx(start)
+
+
 def test_tpdo2_once_per_tick(link: Link) -> None:
     link.frames()
     link.ticks(10)

@@ -83,24 +83,30 @@ def test_samples_arrive_timestamped_on_the_bench_clock(link: Link) -> None:
     ts = IoTorqueSensor(link.unit, LinearCalibration(), link.hw.now_ns)
     enc = IoEncoder(link.unit, link.hw.now_ns)
     _ticks(link, 20)
-    # Over the pseudo-terminal the last frames may still be in flight when the ticks end:
-    # a read returns what has arrived, so gather (within a bounded wall time) until all
-    # 20 ticks' samples are in.
-    bt: list[np.ndarray] = []
-    et: list[np.ndarray] = []
-    deadline = time.monotonic() + 2.0
-    while time.monotonic() < deadline:
-        link.unit.service()
-        bt.append(ts.read().t_ns)
-        et.append(enc.read().t_ns)
-        if sum(map(len, bt)) >= 200 and sum(map(len, et)) >= 20:
-            break
-        time.sleep(0.002)
+    link.unit.service()
+    bt, et = [ts.read().t_ns], [enc.read().t_ns]
     b_t, e_t = np.concatenate(bt), np.concatenate(et)
     assert len(b_t) == 200 and len(e_t) == 20
     assert b_t[-1] == link.hw.t_ns and e_t[-1] == link.hw.t_ns
     assert (b_t[1:] - b_t[:-1] == 100_000).all()
     assert ts.health().ok and enc.health().ok
+
+
+def test_every_ticks_frames_are_in_when_the_host_services_that_tick(link: Link) -> None:
+    # The bench clock runs the emulated unit's tick in the host's thread, and the host reads
+    # right after. What the tick wrote must be there at once: a pseudo-terminal keeps
+    # bytes in a kernel buffer that only a read's poll is sure to flush (TIOCINQ is not),
+    # and a host that saw them a few ms late would act on data a hundred ticks old.
+    enc = IoEncoder(link.unit, link.hw.now_ns)
+    late = []
+    for _ in range(3000):
+        link.hw.tick()
+        link.unit.service()
+        st = link.unit.status
+        counts = enc.read()
+        if st is None or st.t_ns != link.hw.t_ns or counts.t_ns[-1:].tolist() != [link.hw.t_ns]:
+            late.append(link.hw.t_ns)
+    assert late == []
 
 
 def test_dac_out_of_range_is_an_error_reply(link: Link) -> None:
