@@ -106,3 +106,30 @@ def test_released_driveline_in_neutral_only_loses_energy() -> None:
         e.append(_energy(plant))
     d = np.diff(np.array(e))
     assert np.all(d <= 1e-9 * e[0]), np.max(d)
+
+
+def _free_travel_m(t: np.ndarray, f_n: float, c: float, m: float) -> np.ndarray:
+    """x(t) of m x'' = F_a - c x' from rest at x = 0 (eq. 9.4)."""
+    tau = m / c
+    return (f_n / c) * (t - tau * (1.0 - np.exp(-t / tau)))
+
+
+@pytest.mark.parametrize(("gears", "dspeed_rpm"), [((2, 1), 10.0), ((2, 1), 30.0), ((1, 2), 10.0)])
+def test_sleeve_free_flight_in_stage_1_matches_eq_9_4(
+    gears: tuple[int, int], dspeed_rpm: float
+) -> None:
+    # Nothing touches the prong short of x_1: the sleeve's travel from neutral is the
+    # closed form of eq. 9.4 (F_a = 38 N, m_s = 0.8054 kg, c_a = 85 N s/m: x_1 at 19.4 ms).
+    params = Params().replace(control={"dspeed_rpm": dspeed_rpm})
+    sy, m_s = params.synchronizer, params.powertrain.m_s
+    r = simulate(Scenario(gears=gears, motor_rpm=1500.0, restore=False, params=params))
+    t0 = r.shifts[0].engage_start_s
+    t_stage2 = next(
+        e.t_s for e in r.events if e.kind == "stage" and e.t_s > t0 and e.value[0] == "2"
+    )
+    tt = np.linspace(0.0, 0.2, 200001)
+    t_x1 = float(tt[np.searchsorted(_free_travel_m(tt, sy.f_a, sy.c_a, m_s), sy.x_1)])
+    assert t_stage2 - t0 == pytest.approx(t_x1, abs=1e-4)
+    m = (r.t > t0) & (r.t < t_stage2)
+    x_closed = _free_travel_m(r.t[m] - t0, sy.f_a, sy.c_a, m_s)
+    assert np.max(np.abs(r["x_sleeve"][m] - x_closed)) < 2e-5
