@@ -325,15 +325,12 @@ class Encoder(ABC):
         if n:
             hist = self._hist
             prev = hist[-1] if hist else None
-            if n == 1:  # the every-tick case, without the loop
-                items: list[tuple[int, int]] | zip[tuple[int, int]] = [(t.item(0), c.item(0))]
-            else:
-                items = zip(t.tolist(), c.tolist(), strict=True)
-            for ti, ci in items:
-                if prev is not None:
-                    dt = (ti - prev[0]) * 1e-9
-                    if abs(ci - prev[1]) > ENCODER_MAX_COUNT_RATE * dt + 2:
-                        self._trk.glitches += 1
+            for ti, ci in zip(t.tolist(), c.tolist(), strict=True):
+                # More counts than the encoder can give in the time: noise pulses, not motion.
+                if prev is not None and abs(ci - prev[1]) > (
+                    ENCODER_MAX_COUNT_RATE * (ti - prev[0]) * 1e-9 + 2
+                ):
+                    self._trk.glitches += 1
                 prev = (ti, ci)
                 hist.append(prev)
             t_first = prev[0] - self._window_ns  # type: ignore[index]
@@ -400,6 +397,7 @@ class TorqueSensor(ABC):
         self._cal_id = calibration.id  # read every tick: looked up once per calibration
         self.sample_rate_hz = float(sample_rate_hz)
         self._trk = _Tracker(round(1e9 / sample_rate_hz), round(stale_after_s * 1e9))
+        self._all_in_range: dict[int, BoolArray] = {}
 
     @property
     def calibration(self) -> Calibration:
@@ -424,8 +422,10 @@ class TorqueSensor(ABC):
         xs = x.tolist()
         total = sum(xs)
         if n and lo <= min(xs) and max(xs) <= hi and total == total:
-            ok = np.empty(n, dtype=np.bool_)
-            ok.fill(True)
+            ok = self._all_in_range.get(n)
+            if ok is None:  # one read-only array per block length, shared by the blocks
+                ok = self._all_in_range[n] = np.ones(n, dtype=np.bool_)
+                ok.flags.writeable = False
             self._trk.out_of_range = False
         else:
             ok = (x >= lo) & (x <= hi)

@@ -17,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from calibration.transfer import Calibration
+from calibration.transfer import Calibration, LinearCalibration
 from drivers.base import (
     ENCODER_CPR,
     Block,
@@ -406,7 +406,12 @@ class SimTorqueSensor(TorqueSensor):
         self._rng = hw.rng()
         self._pool = np.zeros(0)
         self._pool_i = 0
-        self._true_cal = true_transfer or calibration  # what the simulated sensor really does
+        self._true_cal = true = true_transfer or calibration  # what the sensor really does
+        # A straight line (the rig's stand-in and most real ones) maps the tick's two ends
+        # to volts and interpolates there: the same line, two array operations fewer.
+        self._line = (
+            (1.0 / true.gain_nm_per_v, true.zero_v) if isinstance(true, LinearCalibration) else None
+        )
         self._fixture: SimDeadWeightFixture | None = None
         self._next_tick = hw.ticks + 1
         self._dropouts: list[tuple[int, int]] = []
@@ -451,11 +456,13 @@ class SimTorqueSensor(TorqueSensor):
             # The every-tick case: one new row after the previous one, in Python floats.
             hist = hw._torque  # hist_torque and hist_t, without the properties' calls
             p0 = hist.item(i - 1)
-            torque = p0 + (hist.item(i) - p0) * self._frac
             t = self._dt_ns + hw._t.item(i)
-            if self.offset_v or self._dropouts:
-                return self._finish(t, torque)
-            v = self._true_cal.voltage_v(torque)
+            line = self._line
+            if self.offset_v or self._dropouts or line is None:
+                return self._finish(t, p0 + (hist.item(i) - p0) * self._frac)
+            per_nm, zero = line
+            v = (hist.item(i) - p0) * per_nm * self._frac
+            v += p0 * per_nm + zero
             if self._noise_v:
                 k = self._k
                 j = self._pool_i

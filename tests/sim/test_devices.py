@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from bench import rig as rigmod
-from drivers.base import Block, ValveState
+from calibration.transfer import LinearCalibration
+from drivers.base import ValveState
 from drivers.errors import DriveFault
 from sim.devices import (
     SimDeadWeightFixture,
@@ -83,22 +84,7 @@ def test_encoder_speed_matches_the_shaft(rig: rigmod.Rig) -> None:
 def test_torque_blocks_at_10_khz_through_calibration(rig: rigmod.Rig) -> None:
     rig.torque_sensor.read()
     run(rig, 0.01)
-    b = rig.torque_sensor.read()
-    # Over a pseudo-terminal the last frames may still be in flight: a real DAQ read
-    # returns what has arrived. Wait (bounded, in wall time) for the rest of them.
-    deadline = time.monotonic() + 2.0
-    while len(b) < 100 and time.monotonic() < deadline:
-        time.sleep(0.005)
-        rig.service()
-        more = rig.torque_sensor.read()
-        if len(more):
-            b = type(b)(
-                Block(np.concatenate([b.t_ns, more.t_ns]),
-                      np.concatenate([b.voltage.values, more.voltage.values])),
-                np.concatenate([b.torque_nm, more.torque_nm]),
-                np.concatenate([b.in_range, more.in_range]),
-                b.calibration_id,
-            )  # fmt: skip
+    b = rig.torque_sensor.read()  # all of it: the emulated unit's frames are in at once
     assert len(b) == 100
     assert np.all(np.diff(b.t_ns) == 100_000)
     assert rig.hardware is not None
@@ -206,6 +192,42 @@ def test_deterministic_for_a_seed() -> None:
             run(r, 0.01)
             out.append(r.torque_sensor.read().voltage.values.copy())
     assert np.array_equal(out[0], out[1])
+
+
+class _LineAsCurve:
+    """A straight line behind the general Calibration protocol (not a LinearCalibration)."""
+
+    def __init__(self, line: LinearCalibration) -> None:
+        self._line = line
+        self.id, self.valid_range_v = line.id, line.valid_range_v
+
+    def torque_nm(self, voltage_v: np.ndarray) -> np.ndarray:
+        return self._line.torque_nm(voltage_v)
+
+    def voltage_v(self, torque_nm: np.ndarray) -> np.ndarray:
+        return self._line.voltage_v(torque_nm)
+
+
+def test_a_straight_true_transfer_samples_as_the_general_path_does() -> None:
+    # The every-tick path maps a line's two tick ends to volts and interpolates there;
+    # any other transfer interpolates the torque first. For a line the two must agree.
+    line = LinearCalibration(24.7, 2.013)
+    with rigmod.load("sim") as r:
+        hw = r.hardware
+        assert hw is not None
+        fast = SimTorqueSensor(hw, line, noise_v=0.0)
+        general = SimTorqueSensor(hw, line, noise_v=0.0, true_transfer=_LineAsCurve(line))
+        assert fast._line is not None and general._line is None
+        r.motor.enable()
+        r.motor.set_speed_rpm(300.0)  # the sensor shaft twists: the torque changes each tick
+        volts = []
+        for _ in range(300):
+            hw.tick()
+            a, b = fast.sample_voltage(), general.sample_voltage()
+            assert np.array_equal(a.t_ns, b.t_ns)
+            np.testing.assert_allclose(a.values, b.values, rtol=0, atol=1e-12)
+            volts.append(a.values)
+        assert np.ptp(np.concatenate(volts)) > 0.01  # it did see the torque move
 
 
 def test_telemetry_dropout_counts_and_goes_stale(simrig: rigmod.Rig) -> None:
