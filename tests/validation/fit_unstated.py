@@ -1,7 +1,7 @@
 """Fit the unstated synchronizer values to thesis Tables 9.3 and 9.5 (and only to them).
 
     python -m tests.validation.fit_unstated [--points N] [--seed S] [--workers W]
-    python -m tests.validation.fit_unstated --phases
+    python -m tests.validation.fit_unstated --phases [--span groove|pitch] [--values N]
 
 The first form searches the geometry; --phases then scans each gear's prong alignment
 (ring_phase_rad) over the rows that shift into that gear, the other values as in force.
@@ -26,7 +26,14 @@ import numpy as np
 from scipy.stats import qmc
 
 from sim import ParameterError, Params, Scenario, simulate
-from tests.validation.tables import ORDERINGS, run_all, run_row
+from tests.validation.tables import (
+    ORDERINGS,
+    PEAK_TOL,
+    TIME_TOL,
+    run_all,
+    run_row,
+    within,
+)
 
 
 @dataclass(frozen=True)
@@ -108,20 +115,29 @@ def _checks(params: Params, results: dict) -> list[bool]:  # type: ignore[type-a
     return oks
 
 
-def scan_phases(n: int = 41) -> list[float]:
+def scan_phases(n: int = 41, *, span: str = "groove") -> list[float]:
     """Best alignment per gear by one pass of coordinate search over the full objective.
 
-    Each gear's value moves over n fractions of theta_clr / 2 with the others held; a ring
-    is only met by shifts into its own gear, but the orderings compare gears, so every
-    step scores all rows. The score adds 0.25 for each check of _checks that fails, so the
-    alignment chosen also keeps the step-size convergence and the Fig. 9.5 shifting time.
+    Each gear's value moves over n fractions of theta_clr / 2 (span "groove": the prong
+    starts within the groove window and passes the ring untouched) or of half the tooth
+    pitch (span "pitch": every angle, including those on the ring tooth, where the prong
+    meets the ring chamfer in stage 2 as the thesis's 2->1 engagement does, point A of
+    Fig. 9.7a) with the others held. A ring is only met by shifts into its own gear, but
+    the orderings compare gears, so every step scores all rows. The score adds 0.25 for
+    each check of _checks that fails, so the alignment chosen also keeps the step-size
+    convergence and the Fig. 9.5 shifting time.
     """
     base = Params()
-    half = 0.5 * base.synchronizer.clearance_rad
-    phases = list(base.synchronizer.ring_phase_rad)
+    sy = base.synchronizer
+    if span not in ("groove", "pitch"):
+        raise ValueError(f"span = {span!r}: must be 'groove' or 'pitch'")
+    half = 0.5 * (sy.clearance_rad if span == "groove" else sy.pitch_rad)
+    # Over a pitch, -half and +half are one angle: the last point is left out.
+    fracs = np.linspace(-1.0, 1.0, n) if span == "groove" else np.linspace(-1.0, 1.0, n)[:-1]
+    phases = list(sy.ring_phase_rad)
     for gear in (1, 2, 3):
         scores = []
-        for frac in np.linspace(-1.0, 1.0, n):
+        for frac in fracs:
             trial = list(phases)
             trial[gear - 1] = float(frac) * half
             params = base.replace(synchronizer={"ring_phase_rad": trial})
@@ -137,6 +153,24 @@ def scan_phases(n: int = 41) -> list[float]:
     return phases
 
 
+def _summary(params: Params) -> str:
+    """Rows within both tolerances, orderings and checks held, and the log error."""
+    results = run_all(params)
+    both = sum(
+        m.engaged
+        and within(m.torque_peak_nm, r.peak, PEAK_TOL)
+        and within(m.engaging_time_s, r.time_s, TIME_TOL)
+        for r, m in results.items()
+    )
+    held = sum(o.holds(results) for o in ORDERINGS)
+    checks = _checks(params, results)
+    return (
+        f"{both} of {len(results)} rows within both tolerances; orderings held "
+        f"{held} of {len(ORDERINGS)}; checks passed {sum(checks)} of {len(checks)}; "
+        f"mean squared log error {_error(results):.4f}"
+    )
+
+
 def _eval(u: np.ndarray) -> tuple[float, dict[str, float]]:
     values = {f.name: f.value(float(x)) for f, x in zip(FACTORS, u, strict=True)}
     return objective(values), values
@@ -149,9 +183,19 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="fit-unstated.json")
     ap.add_argument("--phases", action="store_true", help="scan the per-gear alignment only")
+    ap.add_argument(
+        "--span",
+        choices=("groove", "pitch"),
+        default="groove",
+        help="--phases over the groove window (the fit in force) or a whole tooth pitch",
+    )
+    ap.add_argument("--values", type=int, default=41, help="--phases: values per gear")
     args = ap.parse_args()
     if args.phases:
-        print("ring_phase_rad =", [round(v, 4) for v in scan_phases()])
+        found = scan_phases(args.values, span=args.span)
+        print("ring_phase_rad =", [round(v, 4) for v in found])
+        report = _summary(Params().replace(synchronizer={"ring_phase_rad": found}))
+        print(report)
         return
     sample = qmc.LatinHypercube(d=len(FACTORS), seed=args.seed).random(args.points)
     results = []
