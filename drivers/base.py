@@ -14,6 +14,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -145,9 +146,9 @@ class _Tracker:
 # --- motor speed controller -----------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class MotorStatus:
-    """The drive's state as last reported."""
+class MotorStatus(NamedTuple):
+    """The drive's state as last reported (a NamedTuple: one is made every tick, more
+    cheaply than a frozen dataclass; docs/decisions.md)."""
 
     t_ns: int
     enabled: bool

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -119,9 +118,12 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     return res
 
 
-@dataclass(frozen=True, slots=True)
-class PlantOutputs:
-    """What the plant's sensors and the bench can read after a step."""
+class PlantOutputs(NamedTuple):
+    """What the plant's sensors and the bench can read after a step.
+
+    An immutable NamedTuple, not a frozen dataclass: the bench makes one every tick, and
+    a frozen dataclass's __init__ costs several times as much (docs/decisions.md).
+    """
 
     t_s: float
     motor_rad_s: float
