@@ -60,7 +60,7 @@ class TorqueBlock:
     """A torque-sensor block: raw voltage, torque through the calibration, range flags.
 
     torque_nm is NaN where the voltage is outside the calibration's valid range: flagged,
-    never extrapolated.
+    never extrapolated. in_range is read-only (blocks may share one).
     """
 
     voltage: Block
@@ -424,12 +424,15 @@ class TorqueSensor(ABC):
         total = sum(xs)
         if n and lo <= min(xs) and max(xs) <= hi and total == total:
             ok = self._all_in_range.get(n)
-            if ok is None:  # one read-only array per block length, shared by the blocks
-                ok = self._all_in_range[n] = np.ones(n, dtype=np.bool_)
+            if ok is None:  # one array per (usual) block length, shared by the blocks
+                ok = np.ones(n, dtype=np.bool_)
                 ok.flags.writeable = False
+                if n <= 1024:
+                    self._all_in_range[n] = ok
             self._trk.out_of_range = False
         else:
             ok = (x >= lo) & (x <= hi)
+            ok.flags.writeable = False
             n_bad = n - int(np.count_nonzero(ok))
             torque = np.where(ok, torque, np.nan)
             self._trk.out_of_range_count += n_bad

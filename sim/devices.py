@@ -410,7 +410,7 @@ class SimTorqueSensor(TorqueSensor):
         # A straight line (the rig's stand-in and most real ones) maps the tick's two ends
         # to volts and interpolates there: the same line, two array operations fewer.
         self._line = (
-            (1.0 / true.gain_nm_per_v, true.zero_v) if isinstance(true, LinearCalibration) else None
+            (1.0 / true.gain_nm_per_v, true.zero_v) if type(true) is LinearCalibration else None
         )
         self._fixture: SimDeadWeightFixture | None = None
         self._next_tick = hw.ticks + 1

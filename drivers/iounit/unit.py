@@ -40,6 +40,14 @@ _READ_CHUNK = 65536  # bytes per read call
 _WAIT_S = 0.002  # how long a waiting read sleeps on the port at most
 
 
+def _descriptor(ser: serial.Serial) -> int | None:
+    """The port's file descriptor, or None where it has none to poll (Windows)."""
+    try:
+        return int(ser.fileno())
+    except (AttributeError, io.UnsupportedOperation):
+        return None
+
+
 @dataclass(frozen=True, slots=True)
 class UnitStatus:
     """The unit's last STATUS message."""
@@ -89,6 +97,10 @@ class IoUnit:
         except (serial.SerialException, OSError) as e:
             raise LinkLost(name, f"cannot open {port}: {e}") from e
         self.port = port
+        self._fd = _descriptor(self._ser)
+        if self._fd is None:
+            # No descriptor to poll (pyserial on Windows): wait with a timed read instead.
+            self._ser.timeout = _WAIT_S
         self._dec = c.Decoder()
         self._seq = 0
         self._rx_seq: int | None = None
@@ -246,15 +258,8 @@ class IoUnit:
             self._pump(wait=True)
 
     def _pump(self, *, wait: bool) -> bool:
-        # The port reads without blocking (timeout 0): the read's poll is what moves bytes
-        # still in the kernel's tty buffer into reach. ``in_waiting`` (TIOCINQ) does not,
-        # so on a pseudo-terminal a frame written before this call could look absent for
-        # milliseconds on a busy machine, which is a hundred ticks of simulated bench time.
         try:
-            data = self._ser.read(_READ_CHUNK)
-            if not data and wait:
-                self._wait_readable(_WAIT_S)
-                data = self._ser.read(_READ_CHUNK)
+            data = self._read_available(wait)
         except (serial.SerialException, OSError, TypeError) as e:
             # TypeError: pyserial's read on a port whose fd vanished under it.
             raise LinkLost(self.name, f"read from {self.port} failed: {e}") from e
@@ -272,14 +277,28 @@ class IoUnit:
             self._dispatch(f)
         return True
 
-    def _wait_readable(self, timeout_s: float) -> None:
-        """Sleep until the port has bytes, at most timeout_s."""
-        try:
-            fd = self._ser.fileno()
-        except (AttributeError, io.UnsupportedOperation):  # a port without a descriptor
-            time.sleep(timeout_s)
-            return
-        select.select([fd], [], [], timeout_s)
+    def _read_available(self, wait: bool) -> bytes:
+        """What has arrived; with wait, up to _WAIT_S for the first byte."""
+        fd = self._fd
+        if fd is not None:
+            # The port reads without blocking (timeout 0): the read's poll is what moves
+            # bytes still in the kernel's tty buffer into reach. ``in_waiting`` (TIOCINQ)
+            # does not, so on a pseudo-terminal a frame written before this call could look
+            # absent for milliseconds on a busy machine, a hundred ticks of bench time.
+            data: bytes = self._ser.read(_READ_CHUNK)
+            if not data and wait:
+                select.select([fd], [], [], _WAIT_S)
+                data = self._ser.read(_READ_CHUNK)
+            return data
+        n = self._ser.in_waiting
+        if n == 0 and not wait:
+            return b""
+        data = self._ser.read(max(1, n))  # timed: returns at the first byte or after _WAIT_S
+        if data:
+            n = self._ser.in_waiting
+            if n:
+                data += self._ser.read(n)
+        return data
 
     def _dispatch(self, f: c.Frame) -> None:
         if self._rx_seq is not None:

@@ -69,6 +69,7 @@ def test_the_emulated_rig_runs_the_same_whatever_the_threads_timing(tmp_path: Pa
         recs.append(read(tmp_path / f"{name}.mcap"))
     a, b = recs
     assert [r.values for r in a.results] == [r.values for r in b.results]
+    assert a.events == b.events
     for group in ("signals", "plant"):
         ga, gb = getattr(a, group), getattr(b, group)
         assert set(ga) == set(gb)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import threading
 import time
 from collections.abc import Iterator
@@ -9,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import serial
 
 from calibration.transfer import LinearCalibration
 from drivers.base import ValveState
@@ -107,6 +109,34 @@ def test_every_ticks_frames_are_in_when_the_host_services_that_tick(link: Link) 
         if st is None or st.t_ns != link.hw.t_ns or counts.t_ns[-1:].tolist() != [link.hw.t_ns]:
             late.append(link.hw.t_ns)
     assert late == []
+
+
+def test_a_port_without_a_descriptor_waits_with_timed_reads(
+    link: Link, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # pyserial on Windows has no fileno() to poll: the unit falls back to in_waiting and a
+    # read with a 2 ms timeout, as before the pseudo-terminal fix. Commands still get
+    # their ACKs and the stream still arrives (TIOCINQ may lag a pty, so within a bound).
+    def no_fileno(self: serial.Serial) -> int:
+        raise io.UnsupportedOperation("fileno")
+
+    monkeypatch.setattr(serial.Serial, "fileno", no_fileno)
+    unit = IoUnit(link.emu.port, link.hw.now_ns, timeout_s=0.3, link_timeout_s=0.3)
+    try:
+        assert unit._fd is None and unit._ser.timeout == pytest.approx(0.002)
+        link.unit.close()
+        unit.connect()
+        IoValve(unit).engage()
+        assert link.sim_valve.commanded == ValveState.ENGAGE
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            link.hw.tick()
+            unit.service()
+            if unit.status is not None and unit.status.t_ns >= 50 * link.hw.tick_ns:
+                break
+        assert unit.status is not None and unit.status.t_ns >= 50 * link.hw.tick_ns
+    finally:
+        unit.close()
 
 
 def test_dac_out_of_range_is_an_error_reply(link: Link) -> None:
