@@ -26,14 +26,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from sim import ParameterError, Params, Scenario, simulate
-from tests.validation.tables import (
-    ORDERINGS,
-    PEAK_TOL,
-    TIME_TOL,
-    run_all,
-    run_row,
-    within,
-)
+from tests.validation.tables import ORDERINGS, row_within, run_all, run_row
 
 
 @dataclass(frozen=True)
@@ -132,8 +125,9 @@ def scan_phases(n: int = 41, *, span: str = "groove") -> list[float]:
     if span not in ("groove", "pitch"):
         raise ValueError(f"span = {span!r}: must be 'groove' or 'pitch'")
     half = 0.5 * (sy.clearance_rad if span == "groove" else sy.pitch_rad)
-    # Over a pitch, -half and +half are one angle: the last point is left out.
-    fracs = np.linspace(-1.0, 1.0, n) if span == "groove" else np.linspace(-1.0, 1.0, n)[:-1]
+    fracs = np.linspace(-1.0, 1.0, n)
+    if span == "pitch":
+        fracs = fracs[:-1]  # over a pitch, -half and +half are one angle
     phases = list(sy.ring_phase_rad)
     for gear in (1, 2, 3):
         scores = []
@@ -156,12 +150,7 @@ def scan_phases(n: int = 41, *, span: str = "groove") -> list[float]:
 def _summary(params: Params) -> str:
     """Rows within both tolerances, orderings and checks held, and the log error."""
     results = run_all(params)
-    both = sum(
-        m.engaged
-        and within(m.torque_peak_nm, r.peak, PEAK_TOL)
-        and within(m.engaging_time_s, r.time_s, TIME_TOL)
-        for r, m in results.items()
-    )
+    both = sum(row_within(r, m) for r, m in results.items())
     held = sum(o.holds(results) for o in ORDERINGS)
     checks = _checks(params, results)
     return (

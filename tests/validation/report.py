@@ -11,7 +11,7 @@ from pathlib import Path
 
 from sim.assumed import ASSUMED
 from tests.validation import unilateral as uni
-from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, run_all, within
+from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, row_within, run_all, within
 
 
 def _pct(model: float, thesis: float) -> str:
@@ -45,11 +45,7 @@ def build() -> str:
         m = results[row]
         n_peak += m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL)
         n_time += m.engaged and within(m.engaging_time_s, row.time_s, TIME_TOL)
-        ok = (
-            m.engaged
-            and within(m.torque_peak_nm, row.peak, PEAK_TOL)
-            and within(m.engaging_time_s, row.time_s, TIME_TOL)
-        )
+        ok = row_within(row, m)
         n_ok += ok
         lines.append(
             f"| {row.table} | {row.gears[0]}->{row.gears[1]} | {row.k_rg:g} | {row.jerk:.2f} | "

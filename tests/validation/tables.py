@@ -60,6 +60,15 @@ def within(model: float, thesis: float, tol: float) -> bool:
     return abs(model - thesis) <= tol * abs(thesis)
 
 
+def row_within(row: Row, m: ShiftMetrics) -> bool:
+    """The model engages and meets the row's torque peak and engaging time, both in tolerance."""
+    return bool(
+        m.engaged
+        and within(m.torque_peak_nm, row.peak, PEAK_TOL)
+        and within(m.engaging_time_s, row.time_s, TIME_TOL)
+    )
+
+
 @dataclass(frozen=True)
 class Ordering:
     """A comparison the thesis reports, checked on the model's results."""

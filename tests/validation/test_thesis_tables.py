@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, run_all, within
+from tests.validation.tables import ORDERINGS, ROWS, row_within, run_all
 
 # Orderings the fitted model breaks (see docs/validation.md, "Orderings").
 NOT_MET: set[str] = set()
@@ -28,14 +28,7 @@ def test_every_row_engages(results) -> None:  # type: ignore[no-untyped-def]
     reason="not met: few rows within both tolerances after the fit; see docs/validation.md",
 )
 def test_rows_within_tolerance(results) -> None:  # type: ignore[no-untyped-def]
-    bad = [
-        (row.table, row.gears, row.k_rg)
-        for row, m in results.items()
-        if not (
-            within(m.torque_peak_nm, row.peak, PEAK_TOL)
-            and within(m.engaging_time_s, row.time_s, TIME_TOL)
-        )
-    ]
+    bad = [(row.table, row.gears, row.k_rg) for row, m in results.items() if not row_within(row, m)]
     assert not bad
 
 

@@ -29,6 +29,7 @@ SWEEP_GROOVE_RAD = (0.0011, 0.003, 0.006, 0.012, 0.025, 0.05)
 
 
 def _run(k_1st: float, path: tuple[int, ...], extra: dict[str, float] | None = None) -> Result:
+    """Table 6.1's spring set around k_1st: 1000 the non-optimized one, else the optimized."""
     others = (1000.0, 1000.0) if k_1st == 1000.0 else (4000.0, 2500.0)
     p = params("optimized").replace(
         unilateral={"k_rg": [k_1st, *others], **(extra or {})},
