@@ -180,3 +180,23 @@ def test_a_bad_calibration_file_is_bad_run_input(tmp_path: Path) -> None:
     seq.write_text(ONE_CONDITION, encoding="utf-8")
     with pytest.raises(RunInputError, match=r"calibration\.file"):
         run_sequence(seq, rig, out=tmp_path / "run.mcap")
+
+
+def test_a_reading_below_a_calibration_file_s_range_is_flagged_not_extrapolated(
+    tmp_path: Path,
+) -> None:
+    cal = table_cal()
+    cal.save(tmp_path / "ati.cal.json")
+    lo = cal.summary["valid_range_v"][0]  # 1.9937 V: Table 7.1's line reads 0 Nm there
+    with rigmod.load(write_rig(tmp_path, 'file = "ati.cal.json"')) as r:
+        sensor = r.sim_devices["torque_sensor"]
+        sensor.offset_v = -0.05  # a zero drift: at rest 2.005 - 0.05 V, below the range
+        settle(r)
+        r.torque_sensor.read()
+        settle(r)
+        blk = r.torque_sensor.read()
+        assert len(blk) and np.all(blk.voltage.values < lo)
+        assert blk.calibration_id == cal.id
+        assert not blk.in_range.any()
+        assert np.isnan(blk.torque_nm).all()  # not the line's -1.3 Nm
+        assert r.torque_sensor.health().out_of_range and not r.torque_sensor.health().ok
