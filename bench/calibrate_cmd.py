@@ -6,6 +6,7 @@ import datetime as dt
 import json
 import math
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -14,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from bench import rig as rigs
@@ -37,10 +39,12 @@ from calibration import (
     fit_points,
     from_fit,
     load_calibration,
+    poly,
     read_points_csv,
     run_procedure,
 )
 from calibration.file import fit_summary
+from calibration.fit import reference_covariance
 from calibration.live import loading_unloading, loads_from
 from calibration.points import write_points_csv
 from calibration.settle import (
@@ -73,6 +77,10 @@ UMass = Annotated[
 UBarLength = Annotated[
     float, typer.Option("--u-bar-length-m", help="Standard uncertainty of L (m).")
 ]
+UBarAngle = Annotated[
+    float, typer.Option("--u-bar-angle-deg", help="Standard uncertainty of the angle (deg).")
+]
+UG = Annotated[float, typer.Option("--u-g", help="Standard uncertainty of g (m/s2).")]
 AsJson = Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")]
 
 
@@ -113,12 +121,8 @@ def fit_cmd(
     ] = 0.0,
     u_mass_kg: UMass = 0.0,
     u_bar_length_m: UBarLength = 0.0,
-    u_bar_angle_deg: Annotated[
-        float, typer.Option("--u-bar-angle-deg", help="Standard uncertainty of the angle (deg).")
-    ] = 0.0,
-    u_g_mps2: Annotated[
-        float, typer.Option("--u-g", help="Standard uncertainty of g (m/s2).")
-    ] = 0.0,
+    u_bar_angle_deg: UBarAngle = 0.0,
+    u_g_mps2: UG = 0.0,
     as_json: AsJson = False,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Draw the fit and its residuals (PNG).")
@@ -138,20 +142,22 @@ def fit_cmd(
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
     _check_out(target)
-    for opt, path in (("--out", target), ("--plot", plot)):
-        if path is not None and not path.resolve().parent.is_dir():
-            _fail(f"{opt} {path}: the folder {path.resolve().parent} does not exist")
+    if plot is not None and not plot.resolve().parent.is_dir():
+        _fail(f"--plot {plot}: the folder {plot.resolve().parent} does not exist")
+    if plot is not None and plot.is_dir():
+        _fail(f"--plot {plot}: is a folder")
     created = _parse_date(date)
+    defaults = _point_defaults(
+        "--bar-length-m",
+        bar_length_m=bar_length_m,
+        bar_angle_deg=bar_angle_deg,
+        g_mps2=g_mps2,
+        u_mass_kg=u_mass_kg,
+        u_bar_length_m=u_bar_length_m,
+        u_bar_angle_deg=u_bar_angle_deg,
+        u_g_mps2=u_g_mps2,
+    )
     try:
-        defaults = PointDefaults(
-            bar_length_m=bar_length_m,
-            bar_angle_deg=bar_angle_deg,
-            g_mps2=g_mps2,
-            u_mass_kg=u_mass_kg,
-            u_bar_length_m=u_bar_length_m,
-            u_bar_angle_deg=u_bar_angle_deg,
-            u_g_mps2=u_g_mps2,
-        )
         points = read_points_csv(src, defaults)
         result = fit_points(points, order, source=str(src))
     except PointsError as exc:
@@ -169,15 +175,17 @@ def fit_cmd(
         typer.echo(json.dumps(_json_report(cal, result, target), indent=2))
     else:
         _print_fit(cal, result, points, target)
-    try:
-        if target is not None:
-            cal.save(target)
-            console.print(f"calibration {cal.id} written to {target}")
-        if plot is not None:
-            plot_fit(result, points, plot, title=f"{cal.sensor_id}: {src.name}")
-            console.print(f"plot written to {plot}")
-    except OSError as exc:
-        _fail(f"cannot write {exc.filename}: {exc.strerror}")
+    outputs: list[tuple[Path, Callable[[Path], None]]] = []
+    if plot is not None:
+        title = f"{cal.sensor_id}: {src.name}"
+        outputs.append((plot, lambda p: plot_fit(result, points, p, title=title)))
+    if target is not None:
+        outputs.append((target, cal.save))
+    _write_all(outputs)
+    if target is not None:
+        console.print(f"calibration {cal.id} written to {target}")
+    if plot is not None:
+        console.print(f"plot written to {plot}")
 
 
 @calibrate_app.command("show")
@@ -191,12 +199,30 @@ def show_cmd(
     warning = age_warning(cal, max_age_days)
     if as_json:
         typer.echo(
-            json.dumps({"id": cal.id, "file": str(cal_file), "age_warning": warning, **_meta(cal)})
+            json.dumps(
+                {
+                    "id": cal.id,
+                    "file": str(cal_file),
+                    "age_warning": warning,
+                    **_meta(cal),
+                    "points": [p.to_dict() for p in cal.points],
+                }
+            )
         )
     else:
         out = Console()
         out.print(_header_table(cal, cal_file))
-        out.print(_summary_table(cal.summary, cal.order))
+        out.print(_summary_table(cal.summary, cal.order, cal.points))
+        v = [p.voltage_v for p in cal.points]
+        out.print(
+            _points_table(
+                cal.points,
+                [str(i) for i in range(len(cal.points))],
+                [float(t) for t in cal.torque_nm(np.array(v))],
+                [float(u) for u in np.sqrt(np.diag(reference_covariance(cal.points)))],
+                "#",
+            )
+        )
     if warning:
         console.print(f"[bold yellow]warning:[/] {warning}")
 
@@ -385,6 +411,8 @@ def live_cmd(
     g_mps2: Annotated[float, typer.Option("--g", help="Local g (m/s2).")] = 9.8,
     u_mass_kg: UMass = 0.0,
     u_bar_length_m: UBarLength = 0.0,
+    u_bar_angle_deg: UBarAngle = 0.0,
+    u_g_mps2: UG = 0.0,
     operator_kind: Annotated[
         str | None,
         typer.Option(
@@ -433,10 +461,16 @@ def live_cmd(
     """
     if operator_kind not in (None, "scripted", "console"):
         _fail(f"--operator {operator_kind}: expected scripted or console")
-    if not (math.isfinite(bar_m) and bar_m > 0):
-        _fail(f"--bar-m {bar_m:g}: must be > 0")
-    if not abs(bar_angle_deg) < 90:
-        _fail(f"--bar-angle-deg {bar_angle_deg:g}: must be within (-90, 90)")
+    defaults = _point_defaults(
+        "--bar-m",
+        bar_length_m=bar_m,
+        bar_angle_deg=bar_angle_deg,
+        g_mps2=g_mps2,
+        u_mass_kg=u_mass_kg,
+        u_bar_length_m=u_bar_length_m,
+        u_bar_angle_deg=u_bar_angle_deg,
+        u_g_mps2=u_g_mps2,
+    )
     if not (window_s > 0 and threshold_v > 0 and max_wait_s > window_s):
         _fail("--window-s and --threshold-v must be > 0, --max-wait-s longer than the window")
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -448,13 +482,6 @@ def live_cmd(
         else:
             up = _parse_masses(masses)
             loads = loading_unloading(up) if unload else loads_from(up)
-        defaults = PointDefaults(
-            bar_length_m=bar_m,
-            bar_angle_deg=bar_angle_deg,
-            g_mps2=g_mps2,
-            u_mass_kg=u_mass_kg,
-            u_bar_length_m=u_bar_length_m,
-        )
     except PointsError as exc:
         _fail(str(exc))
         return
@@ -521,11 +548,54 @@ def live_cmd(
     if res.rejected:
         console.print(f"[bold yellow]warning:[/] {len(res.rejected)} steps did not settle")
     if target is not None:
-        try:
-            cal.save(target)
-        except OSError as exc:
-            _fail(f"cannot write {exc.filename}: {exc.strerror}")
+        _write_all([(target, cal.save)])
         console.print(f"calibration {cal.id} written to {target}")
+
+
+# The options that give PointDefaults' fields; the bar length's differs (fit: --bar-length-m,
+# live: --bar-m) and is passed in.
+_DEFAULT_OPTIONS = {
+    "bar_angle_deg": "--bar-angle-deg",
+    "g_mps2": "--g",
+    "u_mass_kg": "--u-mass-kg",
+    "u_bar_length_m": "--u-bar-length-m",
+    "u_bar_angle_deg": "--u-bar-angle-deg",
+    "u_g_mps2": "--u-g",
+}
+
+
+def _point_defaults(bar_option: str, **values: float) -> PointDefaults:
+    """PointDefaults from the command's options, checked before any file or rig is touched.
+
+    A bad value exits 2 naming the option (not the first CSV row or step that uses it).
+    """
+    defaults = PointDefaults(**values)
+    try:
+        defaults.check({**_DEFAULT_OPTIONS, "bar_length_m": bar_option})
+    except PointsError as exc:
+        _fail(str(exc))
+    return defaults
+
+
+def _write_all(outputs: Sequence[tuple[Path, Callable[[Path], None]]]) -> None:
+    """Write every output or none: each to a partial file beside it, then all into place.
+
+    Any write failing removes the partial files and exits 2, so a failed plot leaves no
+    calibration file behind (and the reverse). The moves are renames in one folder.
+    """
+    partial = [(path.with_name(f".{path.stem}.partial{path.suffix}"), path) for path, _ in outputs]
+    doing = None  # the output being written, for the message (not its partial file)
+    try:
+        for (tmp, path), (_, write) in zip(partial, outputs, strict=True):
+            doing = path
+            write(tmp)
+        for tmp, path in partial:
+            doing = path
+            tmp.replace(path)
+    except OSError as exc:
+        for tmp, _ in partial:
+            tmp.unlink(missing_ok=True)
+        _fail(f"cannot write {doing}: {exc.strerror}")
 
 
 def _check_out(target: Path | None) -> None:
@@ -535,6 +605,8 @@ def _check_out(target: Path | None) -> None:
         _fail(f"--out {target}: calibration files are JSON; the extension must be .json")
     if not target.resolve().parent.is_dir():
         _fail(f"--out {target}: the folder {target.resolve().parent} does not exist")
+    if target.is_dir():
+        _fail(f"--out {target}: is a folder")
 
 
 def _load(path: Path) -> CalibrationFile:
@@ -607,7 +679,7 @@ def _header_table(cal: CalibrationFile, path: Path | None) -> Table:
     return table
 
 
-def _summary_table(s: dict[str, Any], order: int) -> Table:
+def _summary_table(s: dict[str, Any], order: int, points: Sequence[CalPoint]) -> Table:
     table = Table(title=f"order-{order} fit of torque against voltage")
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -634,8 +706,20 @@ def _summary_table(s: dict[str, Any], order: int) -> Table:
             table.add_row(
                 f"U95 (k = {u95['k_' + key]:.3g}) {where}", f"{_num(u95[key], None, 3)} Nm"
             )
+    # The range the driver flags outside of; wider than the measured span where the fitted
+    # voltage of the smallest or largest applied torque lies beyond it (docs/calibration.md).
     lo, hi = s["valid_range_v"]
-    table.add_row("valid voltage range", f"{lo:.4g} - {hi:.4g} V")
+    t_lo, t_hi = (round(float(t), 2) + 0.0 for t in poly.evaluate(s["coefficients"], [lo, hi]))
+    table.add_row(
+        "valid voltage range",
+        f"{lo:.5g} - {hi:.5g} V (reads {t_lo:.2f} - {t_hi:.2f} Nm); outside: flagged",
+    )
+    v = [p.voltage_v for p in points]
+    t = [p.torque_nm for p in points]
+    table.add_row(
+        "measured voltage span",
+        f"{min(v):.5g} - {max(v):.5g} V (applied {min(t):.4g} - {max(t):.4g} Nm)",
+    )
     h, z, m = s["hysteresis"], s["zero_return"], s["model_choice"]
     table.add_row(
         "hysteresis (unloading - loading)",
@@ -665,15 +749,31 @@ def _print_fit(
 ) -> None:
     out = Console()
     out.print(_header_table(cal, target))
-    out.print(_summary_table(cal.summary, fit.order))
-    table = Table(title="points and residuals")
-    for col in ("line/step", "series", "kg", "T [Nm]", "u(T)", "V", "fit [Nm]", "resid."):
-        table.add_column(col, justify="right")
-    fitted = fit.torque_nm(list(fit.voltages_v))
-    for p, t_fit, res, u_t in zip(points, fitted, fit.residuals_nm, fit.u_torques_nm, strict=True):
+    out.print(_summary_table(cal.summary, fit.order, points))
+    labels = []
+    for p in points:
         # A CSV row's origin ends with its line number; a live point's is "step N at T s".
         words = p.origin.split()
-        label = words[1] if len(words) > 1 and words[0] == "step" else words[-1] if words else ""
+        labels.append(
+            words[1] if len(words) > 1 and words[0] == "step" else words[-1] if words else ""
+        )
+    fitted = [float(t) for t in fit.torque_nm(list(fit.voltages_v))]
+    out.print(_points_table(points, labels, fitted, list(fit.u_torques_nm), "line/step"))
+
+
+def _points_table(
+    points: Sequence[CalPoint],
+    labels: Sequence[str],
+    fitted_nm: Sequence[float],
+    u_torques_nm: Sequence[float],
+    label_column: str,
+) -> Table:
+    """The points (series, load, voltage and its std) with the fit's torque and residual."""
+    table = Table(title="points and residuals")
+    cols = (label_column, "series", "kg", "T [Nm]", "u(T)", "V", "std [mV]", "fit [Nm]", "resid.")
+    for col in cols:
+        table.add_column(escape(col), justify="right")  # "[mV]" would be markup
+    for label, p, t_fit, u_t in zip(labels, points, fitted_nm, u_torques_nm, strict=True):
         table.add_row(
             label,
             p.series,
@@ -681,10 +781,11 @@ def _print_fit(
             f"{p.torque_nm:.4f}",
             f"{u_t:.2g}",
             f"{p.voltage_v:.4f}",
-            f"{float(t_fit):.4f}",
-            f"{res:+.4f}",
+            "-" if p.voltage_std_v is None else f"{p.voltage_std_v * 1e3:.3g}",
+            f"{t_fit:.4f}",
+            f"{p.torque_nm - t_fit:+.4f}",
         )
-    out.print(table)
+    return table
 
 
 def plot_fit(fit: FitResult, points: list[CalPoint], path: Path, title: str = "") -> None:

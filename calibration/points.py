@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -84,17 +84,10 @@ class CalPoint:
                 _check_finite(where, name, value)
         if self.mass_kg is not None and self.mass_kg < 0.0:
             raise PointsError(f"{where}: mass_kg = {self.mass_kg:g} is negative (allowed: >= 0)")
-        if not -90.0 < self.bar_angle_deg < 90.0:
-            raise PointsError(
-                f"{where}: bar_angle_deg = {self.bar_angle_deg:g} is outside (-90, 90) degrees"
-            )
-        if self.bar_length_m <= 0.0:
-            raise PointsError(f"{where}: bar_length_m = {self.bar_length_m:g} must be > 0")
-        if self.g_mps2 <= 0.0:
-            raise PointsError(f"{where}: g_mps2 = {self.g_mps2:g} must be > 0")
-        for name in ("u_mass_kg", "u_bar_length_m", "u_bar_angle_deg", "u_g_mps2"):
-            if getattr(self, name) < 0.0:
-                raise PointsError(f"{where}: {name} = {getattr(self, name):g} must be >= 0")
+        for name in _REFERENCE_FIELDS:
+            problem = reference_problem(name, getattr(self, name))
+            if problem:
+                raise PointsError(f"{where}: {name} = {getattr(self, name):g} {problem}")
         if self.u_known_torque_nm < 0.0:
             raise PointsError(f"{where}: u_known_torque_nm must be >= 0")
         if self.voltage_std_v is not None and self.voltage_std_v < 0.0:
@@ -143,6 +136,23 @@ def _check_finite(where: str, name: str, value: object) -> None:
         raise PointsError(f"{where}: {name} = {value!r} is not a finite number")
 
 
+def reference_problem(name: str, value: float) -> str | None:
+    """Say what is wrong with a bar, angle, g or uncertainty value (one of _REFERENCE_FIELDS).
+
+    None when the value is usable: a finite bar length and g > 0, a bar angle inside
+    (-90, 90) degrees, uncertainties >= 0.
+    """
+    if not math.isfinite(value):
+        return "is not a finite number"
+    if name == "bar_angle_deg" and not -90.0 < value < 90.0:
+        return "is outside (-90, 90) degrees"
+    if name in ("bar_length_m", "g_mps2") and value <= 0.0:
+        return "must be > 0"
+    if name.startswith("u_") and value < 0.0:
+        return "must be >= 0"
+    return None
+
+
 @dataclass(frozen=True, slots=True)
 class PointDefaults:
     """Values for the columns a points file leaves out (Table 7.1's rig by default)."""
@@ -154,6 +164,18 @@ class PointDefaults:
     u_bar_length_m: float = 0.0
     u_bar_angle_deg: float = 0.0
     u_g_mps2: float = 0.0
+
+    def check(self, names: Mapping[str, str] | None = None) -> None:
+        """Raise PointsError for a value no point could take, before any point is made.
+
+        ``names`` maps a field to what the message calls it (a command-line option); a
+        bad default would otherwise be reported at the first point that uses it.
+        """
+        for name in _REFERENCE_FIELDS:
+            value = getattr(self, name)
+            problem = reference_problem(name, value)
+            if problem:
+                raise PointsError(f"{(names or {}).get(name, name)} = {value:g} {problem}")
 
     def point(
         self,

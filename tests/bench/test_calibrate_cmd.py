@@ -16,6 +16,7 @@ from sim.devices import SimDeadWeightFixture
 from tests.bench.test_rig import GOOD
 
 runner = CliRunner()
+WIDE = {"COLUMNS": "120"}  # rich wraps long cells at the runner's 80 columns
 
 
 def test_fit_example_json_has_the_table_7_1_numbers(tmp_path: Path) -> None:
@@ -57,6 +58,18 @@ def test_fit_plot(tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
+def test_fit_and_show_print_the_valid_range_and_the_measured_span(tmp_path: Path) -> None:
+    out = tmp_path / "cal.json"
+    fit = runner.invoke(app, ["calibrate", "fit", "--example", "--out", str(out)], env=WIDE)
+    shown = runner.invoke(app, ["calibrate", "show", str(out)], env=WIDE)
+    for res in (fit, shown):
+        assert res.exit_code == 0, res.output
+        # Table 7.1: widened below the measured 2.005 V to the line's 0 Nm (docs/calibration.md).
+        assert "valid voltage range" in res.stdout
+        assert "1.9937 - 3.879 V (reads 0.00 - 47.59 Nm); outside: flagged" in res.stdout
+        assert "2.005 - 3.879 V (applied 0 - 47.23 Nm)" in res.stdout
+
+
 def test_fit_with_reference_uncertainties_widens_the_reading_uncertainty() -> None:
     base = ["calibrate", "fit", "--example", "--no-write", "--json"]
     plain = json.loads(runner.invoke(app, base).stdout)
@@ -72,12 +85,20 @@ def test_show_and_check(tmp_path: Path) -> None:
     out = tmp_path / "cal.json"
     args = ["calibrate", "fit", "--example", "--out", str(out), "--date", "2020-01-01"]
     assert runner.invoke(app, args).exit_code == 0
-    shown = runner.invoke(app, ["calibrate", "show", str(out)])
+    shown = runner.invoke(app, ["calibrate", "show", str(out)], env=WIDE)
     assert shown.exit_code == 0, shown.output
     assert load_calibration(out).id in shown.stdout and "25.245" in shown.stdout
     assert "days old" in shown.stderr  # made in 2020: older than the default 365 days
+    # The points, as the docstring says: series, mass, torque, voltage (std: none in 7.1).
+    rows = [line.split("│")[1:-1] for line in shown.stdout.splitlines() if "│ loading │" in line]
+    assert [[c.strip() for c in r[:6]] for r in rows[::6]] == [
+        ["0", "loading", "0", "0.0000", "0", "2.0050"],
+        ["6", "loading", "6.1", "47.2262", "0", "3.8790"],
+    ]
+    assert len(rows) == 7 and all(r[6].strip() == "-" for r in rows)
     as_json = json.loads(runner.invoke(app, ["calibrate", "show", str(out), "--json"]).stdout)
     assert as_json["age_warning"] and as_json["coefficients"][1] == pytest.approx(25.245, abs=0.01)
+    assert len(as_json["points"]) == 7 and as_json["points"][6]["mass_kg"] == 6.1
     old = runner.invoke(app, ["calibrate", "check", str(out)])
     assert old.exit_code == 1 and "recalibrate" in old.stderr
     ok = runner.invoke(app, ["calibrate", "check", str(out), "--max-age-days", "1e6"])
@@ -148,6 +169,72 @@ def test_bad_options_exit_2(
     assert res.exit_code == 2, res.output
     assert message in " ".join(res.stderr.split())
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--bar-angle-deg", "95"], "--bar-angle-deg = 95 is outside (-90, 90) degrees"),
+        (["--bar-length-m", "0"], "--bar-length-m = 0 must be > 0"),
+        (["--g", "-9.8"], "--g = -9.8 must be > 0"),
+        (["--u-mass-kg", "-0.001"], "--u-mass-kg = -0.001 must be >= 0"),
+        (["--u-bar-length-m", "inf"], "--u-bar-length-m = inf is not a finite number"),
+        (["--u-bar-angle-deg", "-1"], "--u-bar-angle-deg = -1 must be >= 0"),
+        (["--u-g", "nan"], "--u-g = nan is not a finite number"),
+    ],
+)
+def test_a_bad_point_option_is_named_as_the_option_not_a_row(
+    tmp_path: Path, option: list[str], message: str
+) -> None:
+    good = tmp_path / "good.csv"
+    good.write_text(example_points_path().read_text())
+    out = tmp_path / "cal.json"
+    for points in (good, tmp_path / "missing.csv"):  # checked before the file is read
+        res = runner.invoke(app, ["calibrate", "fit", str(points), *option, "--out", str(out)])
+        assert res.exit_code == 2, res.output
+        said = " ".join(res.stderr.split())
+        assert message in said and "row" not in said and "cannot read" not in said
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("failing", ["plot", "calibration"])
+def test_a_failed_write_writes_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failing: str
+) -> None:
+    # Running as root, a read-only folder would not stop the write: the failure is injected
+    # where the file is written (the plot's savefig, the calibration file's save).
+    import matplotlib.figure
+
+    import calibration.file as cf
+
+    def refuse(self: object, path: Path, *args: object, **kwargs: object) -> None:
+        raise PermissionError(13, "Permission denied", str(path))
+
+    target = matplotlib.figure.Figure if failing == "plot" else cf.CalibrationFile
+    monkeypatch.setattr(target, "savefig" if failing == "plot" else "save", refuse)
+    out, png = tmp_path / "cal.json", tmp_path / "fit.png"
+    res = runner.invoke(
+        app, ["calibrate", "fit", "--example", "--out", str(out), "--plot", str(png)]
+    )
+    assert res.exit_code == 2, res.output
+    said = " ".join(res.stderr.split())
+    assert f"cannot write {png if failing == 'plot' else out}: Permission denied" in said
+    assert not list(tmp_path.iterdir())  # neither file, nor a partial one
+
+
+@pytest.mark.parametrize("folder", ["fit.png", "cal.json"])
+def test_an_output_path_that_is_a_folder_exits_2_before_writing(
+    tmp_path: Path, folder: str
+) -> None:
+    (tmp_path / folder).mkdir()
+    out, png = tmp_path / "cal.json", tmp_path / "fit.png"
+    res = runner.invoke(
+        app, ["calibrate", "fit", "--example", "--out", str(out), "--plot", str(png)]
+    )
+    assert res.exit_code == 2 and f"{tmp_path / folder}: is a folder" in " ".join(
+        res.stderr.split()
+    )
+    assert [p.name for p in tmp_path.iterdir()] == [folder]
 
 
 def test_edited_calibration_file_exits_2(tmp_path: Path) -> None:
@@ -281,6 +368,25 @@ def test_live_calibration_on_the_sim_rig_recovers_the_hidden_gain_and_offset(
         )
 
 
+def test_live_angle_and_g_uncertainties_widen_the_reading_uncertainty() -> None:
+    base = ["calibrate", "live", "--masses", "0,3,6.1", "--no-write", "--json"]
+    runs = {
+        name: json.loads(runner.invoke(app, [*base, *extra]).stdout)
+        for name, extra in (
+            ("plain", []),
+            ("angle", ["--u-bar-angle-deg", "1"]),
+            ("g", ["--u-g", "0.01"]),
+        )
+    }
+    key = "expanded_uncertainty_k2_nm"
+    plain = runs["plain"][key]["at_full_scale"]
+    for name, field, value in (("angle", "u_bar_angle_deg", 1.0), ("g", "u_g_mps2", 0.01)):
+        data = runs[name]
+        assert data["coefficients"] == runs["plain"]["coefficients"]  # the same points
+        assert all(p[field] == value for p in data["points"])
+        assert data[key]["at_full_scale"] > 2 * plain, (name, data[key], plain)
+
+
 def test_live_with_the_console_operator_prompts_for_each_mass(tmp_path: Path) -> None:
     out = tmp_path / "c.cal.json"
     res = runner.invoke(
@@ -301,7 +407,10 @@ def test_live_with_the_console_operator_prompts_for_each_mass(tmp_path: Path) ->
         (["--masses", "0,-1"], "--masses: item 2 = -1"),
         (["--masses", "0"], "nothing written"),
         (["--operator", "robot"], "--operator robot"),
-        (["--bar-angle-deg", "95"], "--bar-angle-deg 95"),
+        (["--bar-angle-deg", "95"], "--bar-angle-deg = 95 is outside (-90, 90) degrees"),
+        (["--bar-m", "0"], "--bar-m = 0 must be > 0"),
+        (["--u-g", "-0.1"], "--u-g = -0.1 must be >= 0"),
+        (["--u-bar-angle-deg", "nan"], "--u-bar-angle-deg = nan is not a finite number"),
         (["--out", "x.txt"], "the extension must be .json"),
         (["--rig", "nope.toml"], "nope.toml: cannot read the rig file"),
     ],

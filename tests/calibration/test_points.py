@@ -143,6 +143,24 @@ def test_point_validation(kwargs: dict[str, float], message: str) -> None:
         CalPoint(voltage_v=2.0, **kwargs)  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"bar_angle_deg": 90.0}, "bar_angle_deg = 90 is outside (-90, 90) degrees"),
+        ({"bar_length_m": -0.79}, "--bar = -0.79 must be > 0"),
+        ({"g_mps2": 0.0}, "g_mps2 = 0 must be > 0"),
+        ({"u_bar_angle_deg": -0.5}, "u_bar_angle_deg = -0.5 must be >= 0"),
+        ({"u_g_mps2": math.inf}, "u_g_mps2 = inf is not a finite number"),
+    ],
+)
+def test_defaults_are_checked_by_their_own_names(kwargs: dict[str, float], message: str) -> None:
+    # The same rules as a point's, but the message names the default (or its option).
+    with pytest.raises(PointsError) as err:
+        PointDefaults(**kwargs).check({"bar_length_m": "--bar"})
+    assert str(err.value) == message
+    PointDefaults().check()
+
+
 def test_point_dict_round_trip() -> None:
     p = CalPoint(voltage_v=2.5, mass_kg=1.0, series="unloading", voltage_std_v=0.001, n_samples=9)
     assert CalPoint.from_dict(p.to_dict()) == p
