@@ -127,7 +127,7 @@ class IoUnitSection(_M):
     port: str | None = None  # required when a device is on hardware
     baudrate: Annotated[int, Field(gt=0)] = 2_000_000
     timeout_s: Annotated[float, Field(gt=0, le=10)] = 0.25
-    watchdog_s: Annotated[float, Field(gt=0, le=60)] = 0.25
+    watchdog_s: Annotated[float, Field(ge=0.001, le=60)] = 0.25  # HEARTBEAT: whole ms, never 0
 
 
 class MotorSection(_M):

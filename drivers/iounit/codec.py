@@ -10,7 +10,7 @@ import struct
 from dataclasses import dataclass
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1  # 1.1: DI 2 / DO 3 (analog drive fault, reset), STATUS after SET_DO
 
 # host -> unit
 HELLO = 0x01
@@ -34,6 +34,7 @@ E_LENGTH = 0x03
 E_RANGE = 0x04
 E_WATCHDOG = 0x05
 E_OVERRUN = 0x06
+E_NOT_ARMED = 0x07
 ERROR_NAMES = {
     E_CRC: "bad CRC",
     E_UNKNOWN_TYPE: "unknown message type",
@@ -41,6 +42,7 @@ ERROR_NAMES = {
     E_RANGE: "value out of range",
     E_WATCHDOG: "watchdog tripped: outputs in safe state until CLEAR",
     E_OVERRUN: "stream buffer overrun",
+    E_NOT_ARMED: "no HEARTBEAT has armed the watchdog: outputs stay off",
 }
 
 # STREAM flags
@@ -57,11 +59,14 @@ WD_TRIPPED = 2
 ADC_FULL_SCALE_V = 10.24
 ADC_LSB_V = ADC_FULL_SCALE_V / 32768.0  # 16-bit signed, ±10.24 V
 MAX_PAYLOAD = 240
+N_DO = 4  # DO0..DO3: SET_DO mask bits above them are refused (E_RANGE)
 
 VERSION_FMT = struct.Struct("<BBBBBBHIIQ")  # 24 bytes
 ACK_FMT = struct.Struct("<BBB")
 ERROR_FMT = struct.Struct("<BBB")
 BLOCK_HEAD = struct.Struct("<QIBBB")  # t0_ns, period_ns, channel, flags, n: 15 bytes
+# The most samples one block holds: the header and n samples within MAX_PAYLOAD.
+MAX_SAMPLES = {"h": (MAX_PAYLOAD - BLOCK_HEAD.size) // 2, "i": (MAX_PAYLOAD - BLOCK_HEAD.size) // 4}
 STATUS_FMT = struct.Struct("<QBBBBf")  # t_ns, do, di, watchdog, error_flags, dac0_v: 16 bytes
 SET_DO_FMT = struct.Struct("<BB")
 SET_DAC_FMT = struct.Struct("<Bf")
@@ -195,6 +200,8 @@ def block_payload(
 def parse_block(payload: bytes, item: str) -> tuple[int, int, int, int, tuple[int, ...]]:
     """(t0_ns, period_ns, channel, flags, samples) of a block; item is 'h' (ADC) or 'i'."""
     t0, period, ch, flags, n = BLOCK_HEAD.unpack_from(payload)
+    if n > MAX_SAMPLES[item]:
+        raise ValueError(f"block of {n} samples: at most {MAX_SAMPLES[item]}")
     size = struct.calcsize("<" + item)
     if len(payload) != BLOCK_HEAD.size + n * size:
         raise ValueError(f"block of {n} samples with {len(payload)} payload bytes")

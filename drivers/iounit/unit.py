@@ -91,6 +91,8 @@ class IoUnit:
         self._timeout_s = timeout_s
         self._hb_ns = round(heartbeat_s * 1e9)
         self._watchdog_ms = round(watchdog_s * 1000)
+        if not 1 <= self._watchdog_ms <= 0xFFFF:  # HEARTBEAT's u16; the unit refuses 0
+            raise ValueError(f"{name}: watchdog_s = {watchdog_s!r}: must be within 0.001..65.535 s")
         self._link_timeout_s = link_timeout_s
         try:
             self._ser = serial.Serial(port, baudrate=baudrate, timeout=0, write_timeout=timeout_s)
@@ -113,6 +115,8 @@ class IoUnit:
         self._adc: dict[int, deque[tuple[int, int, int, tuple[int, ...]]]] = {}
         self._cnt: dict[int, deque[tuple[int, int, int, tuple[int, ...]]]] = {}
         self.status: UnitStatus | None = None
+        self._n_status = 0  # STATUS frames taken in
+        self._n_status_at_ack = 0  # ... when the last ACK came
         self.do_state: int | None = None  # outputs as last reported (ACK or STATUS)
         self.errors: deque[tuple[int, int, int]] = deque(maxlen=32)
         self._offset_ns = 0
@@ -127,6 +131,9 @@ class IoUnit:
     def connect(self) -> UnitVersion:
         """Ask the version, align the unit's clock to the bench clock, start streaming."""
         f = self._request(c.HELLO, b"", reply=c.VERSION)
+        # The unit answers in order: a reply that came before VERSION answers a former
+        # session's request (its closing STREAM), and its seq may be one of ours to come.
+        self._acks.clear()
         pmaj, pmin, fmaj, fmin, fpat, n_adc, _r, adc_hz, cnt_hz, unit_t = c.VERSION_FMT.unpack(
             f.payload
         )
@@ -162,11 +169,13 @@ class IoUnit:
         self._send(c.HEARTBEAT, c.HEARTBEAT_FMT.pack(self._watchdog_ms))
         self._last_hb_ns = self._now_ns()
 
+    def _heartbeat_if_due(self) -> None:
+        if self._last_hb_ns is not None and self._now_ns() - self._last_hb_ns >= self._hb_ns:
+            self.heartbeat()
+
     def service(self) -> None:
         """Send the heartbeat when due, take in what arrived; call once per tick."""
-        now = self._now_ns()
-        if self._last_hb_ns is not None and now - self._last_hb_ns >= self._hb_ns:
-            self.heartbeat()
+        self._heartbeat_if_due()
         for _ in range(64):  # all that is waiting, but bounded: a flood must not hang the loop
             if not self._pump(wait=False):
                 break
@@ -202,6 +211,24 @@ class IoUnit:
         except DeviceRejected as e:
             if e.code != c.E_WATCHDOG or not held():
                 raise
+
+    def wait_inputs(self, done: Callable[[int], bool], what: str, timeout_s: float) -> None:
+        """Take in frames until a STATUS sent after the last ACK shows inputs (DI) that
+        satisfy ``done``; DeviceTimeout after timeout_s.
+
+        Only a STATUS after the ACK can show what an output command did: the unit sends one
+        right after each SET_DO (protocol 1.1) and one every 1 ms.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            st = self.status
+            if st is not None and self._n_status > self._n_status_at_ack and done(st.di):
+                return
+            if time.monotonic() > deadline:
+                di = "none" if st is None else f"0x{st.di:02x}"
+                raise DeviceTimeout(self.name, f"no {what} within {timeout_s:g} s (DI {di})")
+            self._heartbeat_if_due()
+            self._pump(wait=True)
 
     def take_adc(self, channel: int) -> list[tuple[int, int, int, tuple[int, ...]]]:
         """ADC blocks (t0 bench ns, period ns, flags, codes) of a channel since the last call."""
@@ -320,9 +347,11 @@ class IoUnit:
                 ut, do, di, wd, ef, dac = c.STATUS_FMT.unpack(f.payload)
                 self.status = UnitStatus(ut + self._offset_ns, do, di, wd, ef, dac)
                 self.do_state = do
+                self._n_status += 1
             elif t == c.ACK:
                 _typ, ref_seq, self.do_state = c.ACK_FMT.unpack(f.payload)
                 self._acks[ref_seq] = f
+                self._n_status_at_ack = self._n_status
             elif t == c.VERSION:
                 self._acks[self._seq] = f  # the reply to the one HELLO in flight
             elif t == c.ERROR:
@@ -341,8 +370,13 @@ class IoUnit:
 DO_ENGAGE = 0  # engage solenoid of the 5/3 valve
 DO_RELEASE = 1  # release solenoid
 DO_DRIVE_ENABLE = 2  # the analog drive's enable input
+DO_DRIVE_RESET = 3  # the analog drive's fault-reset input (a pulse)
 DI_ENGAGED = 0  # pressure switch, engage chamber
 DI_RELEASED = 1  # pressure switch, release chamber
+DI_DRIVE_FAULT = 2  # the analog drive's ready/fault relay: 1 = fault (or not ready)
+# MotorStatus.fault_code of the analog drive, which gives no code of its own: "analog drive
+# fault input", from the device-specific range of CiA 301's error codes (0xFF00..0xFFFF).
+ANALOG_DRIVE_FAULT_INPUT = 0xFF01
 
 
 class IoValve(PneumaticValve):
@@ -452,8 +486,11 @@ class IoTorqueSensor(TorqueSensor):
 class AnalogMotorController(MotorSpeedController):
     """The thesis rig's way: speed setpoint on DAC 0, enable on a DO, monitors on ADC 1, 2.
 
-    The drive's own parameters hold the ramp and the torque limit; set_torque_limit_nm
-    is accepted within the drive's limit and kept for the record only.
+    The drive's fault relay is on DI 2 and its fault-reset input on DO 3. The drive gives
+    no fault code: a fault reads as ANALOG_DRIVE_FAULT_INPUT, latched until reset_fault()
+    (a relay that drops out again must not hide it). The drive's own parameters hold the
+    ramp and the torque limit; set_torque_limit_nm is accepted within the drive's limit and
+    kept for the record only.
     """
 
     def __init__(
@@ -465,12 +502,17 @@ class AnalogMotorController(MotorSpeedController):
         nm_per_v: float = 10.0,
         max_speed_rpm: float = 9000.0,
         max_torque_nm: float = 100.0,
+        reset_pulse_s: float = 0.02,
+        reset_timeout_s: float = 0.5,
     ) -> None:
         super().__init__(name, max_speed_rpm=max_speed_rpm, max_torque_nm=max_torque_nm)
         self._unit = unit
         self._rpm_per_v = rpm_per_v
         self._nm_per_v = nm_per_v
+        self._reset_pulse_s = reset_pulse_s
+        self._reset_timeout_s = reset_timeout_s
         self._enabled = False
+        self._fault = False
         self._speed = math.nan
         self._torque = math.nan
         self._t = 0
@@ -503,16 +545,39 @@ class AnalogMotorController(MotorSpeedController):
         pass
 
     def _read(self) -> MotorStatus:
-        self._unit.service()
+        unit = self._unit
+        unit.service()
         for ch, attr, k in ((1, "_speed", self._rpm_per_v), (2, "_torque", self._nm_per_v)):
-            blocks = self._unit.take_adc(ch)
+            blocks = unit.take_adc(ch)
             if blocks:
                 t0, per, _f, vals = blocks[-1]
                 setattr(self, attr, vals[-1] * c.ADC_LSB_V * k)
                 self._t = t0 + per * (len(vals) - 1)
-        do = self._unit.do_state
-        enabled = bool(do is not None and do >> DO_DRIVE_ENABLE & 1)
-        return MotorStatus(self._t, enabled, False, 0, self._speed, self._torque)
+        st = unit.status
+        if st is not None and st.di >> DI_DRIVE_FAULT & 1:
+            self._fault = True
+        fault = self._fault
+        do = unit.do_state
+        # A faulted drive makes no torque whatever its enable input says.
+        enabled = bool(do is not None and do >> DO_DRIVE_ENABLE & 1) and not fault
+        code = ANALOG_DRIVE_FAULT_INPUT if fault else 0
+        return MotorStatus(self._t, enabled, fault, code, self._speed, self._torque)
 
     def _reset_fault(self) -> None:
-        pass
+        if not self._read().fault:
+            return
+        unit = self._unit
+        en, rst = 1 << DO_DRIVE_ENABLE, 1 << DO_DRIVE_RESET
+        # Enable off with the reset's rising edge: the drive stays disabled until enable(),
+        # not restarted by an enable input still high. The pulse is held for the drive's
+        # input filter (docs/io-unit-protocol.md, "Channels").
+        unit.command(c.SET_DO, c.SET_DO_FMT.pack(en | rst, rst))
+        self._enabled = False
+        time.sleep(self._reset_pulse_s)
+        unit.command(c.SET_DO, c.SET_DO_FMT.pack(rst, 0))
+        unit.wait_inputs(
+            lambda di: not di >> DI_DRIVE_FAULT & 1,
+            "analog drive fault input (DI 2) clear after the reset pulse",
+            self._reset_timeout_s,
+        )
+        self._fault = False

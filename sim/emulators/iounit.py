@@ -4,7 +4,8 @@ The bench's clock steps the hardware; after every tick the emulator streams that
 ADC, counter and status blocks (as the firmware's 1 kHz interrupt would). A reader thread
 takes the host's commands, applies them to the simulated devices and answers. The watchdog
 runs on hardware time: no heartbeat for its timeout and the outputs go to the safe state
-(valve released, drive disabled, DAC 0 V) until CLEAR.
+(valve released, drive disabled, DAC 0 V) until CLEAR. It powers up with every output off
+(the valve vents) and refuses output commands until a HEARTBEAT arms the watchdog.
 """
 
 from __future__ import annotations
@@ -19,7 +20,15 @@ import numpy as np
 
 from drivers.base import ValveState
 from drivers.iounit import codec as c
-from drivers.iounit.unit import DI_ENGAGED, DI_RELEASED, DO_DRIVE_ENABLE, DO_ENGAGE, DO_RELEASE
+from drivers.iounit.unit import (
+    DI_DRIVE_FAULT,
+    DI_ENGAGED,
+    DI_RELEASED,
+    DO_DRIVE_ENABLE,
+    DO_DRIVE_RESET,
+    DO_ENGAGE,
+    DO_RELEASE,
+)
 from sim.devices import (
     SimEncoder,
     SimHardware,
@@ -28,7 +37,7 @@ from sim.devices import (
     SimTorqueSensor,
 )
 
-FIRMWARE = (0, 1, 0)
+FIRMWARE = (0, 2, 0)  # 0.2: protocol 1.1
 SAFE_DO = 1 << DO_RELEASE
 
 
@@ -61,10 +70,8 @@ class IoUnitEmulator:
         self._wlock = threading.Lock()
         self._seq = 0
         self._stream = 0
-        self._do = {
-            ValveState.ENGAGE: 1 << DO_ENGAGE,
-            ValveState.RELEASE: 1 << DO_RELEASE,
-        }.get(valve.commanded, 0)
+        self._do = 0
+        self._set_do(0)  # power-up: every output off (docs/io-unit-protocol.md, "Safe state")
         self._dac0 = 0.0
         self._wd_ms = 0
         self._wd_state = c.WD_IDLE
@@ -72,6 +79,7 @@ class IoUnitEmulator:
         self._raw_count = 0
         self.corrupt_next = 0  # tests: flip a byte in this many of the next frames
         self.mute = False  # tests: stop answering and streaming (a hung unit)
+        self.signal_valid = True  # tests: False, the telemetry receiver has lost its carrier
         self.received: list[c.Frame] = []  # every command, for wire-level tests
         self._stop = threading.Event()
         self._closed = False
@@ -195,7 +203,11 @@ class IoUnitEmulator:
             )  # fmt: skip
             self._send(c.VERSION, payload)
         elif t == c.HEARTBEAT:
-            (self._wd_ms,) = c.HEARTBEAT_FMT.unpack(f.payload)
+            (wd_ms,) = c.HEARTBEAT_FMT.unpack(f.payload)
+            if wd_ms == 0:  # never "no watchdog": refused, and it feeds no armed watchdog
+                self._error(f, c.E_RANGE)
+                return
+            self._wd_ms = wd_ms
             self._last_hb_ns = self.hw.t_ns
             if self._wd_state == c.WD_IDLE:
                 self._wd_state = c.WD_ARMED
@@ -209,26 +221,33 @@ class IoUnitEmulator:
             if self._wd_state == c.WD_TRIPPED:
                 self._wd_state = c.WD_IDLE
             self._ack(f)
-        elif t in (c.SET_DO, c.SET_DAC):
-            if self._wd_state == c.WD_TRIPPED:
-                self._error(f, c.E_WATCHDOG)
+        elif t in (c.SET_DO, c.SET_DAC) and self._wd_state != c.WD_ARMED:
+            # Outputs move only while a watchdog guards them: not after a trip until CLEAR,
+            # nor before a HEARTBEAT has armed it.
+            self._error(f, c.E_WATCHDOG if self._wd_state == c.WD_TRIPPED else c.E_NOT_ARMED)
+        elif t == c.SET_DO:
+            mask, value = c.SET_DO_FMT.unpack(f.payload)
+            if mask >> c.N_DO:  # an output this unit does not have
+                self._error(f, c.E_RANGE)
                 return
-            if t == c.SET_DO:
-                mask, value = c.SET_DO_FMT.unpack(f.payload)
-                self._set_do((self._do & ~mask) | (value & mask))
-            else:
-                ch, volts = c.SET_DAC_FMT.unpack(f.payload)
-                if ch != 0 or not (-10.0 <= volts <= 10.0):
-                    self._error(f, c.E_RANGE)
-                    return
-                self._dac0 = volts
-                if self.motor is not None:
-                    self.motor.set_speed_rpm(volts * self._rpm_per_v)
+            self._set_do((self._do & ~mask) | (value & mask))
+            self._ack(f)
+            if self._stream & c.STREAM_STATUS:
+                self._status()  # 1.1: the inputs as they are once the outputs have changed
+        elif t == c.SET_DAC:
+            ch, volts = c.SET_DAC_FMT.unpack(f.payload)
+            if ch != 0 or not (-10.0 <= volts <= 10.0):
+                self._error(f, c.E_RANGE)
+                return
+            self._dac0 = volts
+            if self.motor is not None:
+                self.motor.set_speed_rpm(volts * self._rpm_per_v)
             self._ack(f)
         else:
             self._error(f, c.E_UNKNOWN_TYPE)
 
     def _set_do(self, do: int) -> None:
+        rose = do & ~self._do
         self._do = do
         eng, rel = do >> DO_ENGAGE & 1, do >> DO_RELEASE & 1
         if eng and not rel:
@@ -237,11 +256,53 @@ class IoUnitEmulator:
             self.valve.release()
         else:
             self.valve.vent()
-        if self.motor is not None:
-            if do >> DO_DRIVE_ENABLE & 1:
-                self.motor.enable()
-            else:
-                self.motor.disable()
+        m = self.motor
+        if m is not None:
+            # The analog drive acts on edges: the reset input's rising edge clears its fault;
+            # the enable input's rising edge enables it unless it is faulted, so after a
+            # reset it needs a new edge (a drive never restarts on an input left high).
+            if rose >> DO_DRIVE_RESET & 1:
+                m.reset_fault()
+            if not do >> DO_DRIVE_ENABLE & 1:
+                m.disable()
+            elif rose >> DO_DRIVE_ENABLE & 1 and not m.read().fault:
+                m.enable()
+
+    def _di(self) -> int:
+        """The digital inputs: pressure switches, the analog drive's fault relay."""
+        sensed = self.valve.sensed()
+        di = (sensed == ValveState.ENGAGE) << DI_ENGAGED | (
+            sensed == ValveState.RELEASE
+        ) << DI_RELEASED
+        if self.motor is not None and self.motor.read().fault:
+            di |= 1 << DI_DRIVE_FAULT
+        return di
+
+    def _status(self) -> None:
+        self._send(
+            c.STATUS,
+            c.STATUS_FMT.pack(self.hw.t_ns, self._do, self._di(), self._wd_state, 0, self._dac0),
+        )
+
+    def _send_block(
+        self,
+        msg_type: int,
+        t0_ns: int,
+        period_ns: int,
+        channel: int,
+        flags: int,
+        values: np.ndarray,
+    ) -> None:
+        """Samples as blocks of at most MAX_SAMPLES each (the payload's limit)."""
+        most = c.MAX_SAMPLES["h" if msg_type == c.ADC_BLOCK else "i"]
+        for k in range(0, len(values), most):
+            part = values[k : k + most]
+            self._send(
+                msg_type,
+                c.block_payload(
+                    t0_ns + k * period_ns, period_ns, channel, flags, part.tobytes(), len(part)
+                ),
+            )
 
     # --- the 1 kHz interrupt ----------------------------------------------------------
 
@@ -264,13 +325,11 @@ class IoUnitEmulator:
             v = self.torque.sample_voltage()
             if len(v):
                 codes = np.clip(np.round(v.values / c.ADC_LSB_V), -32768, 32767).astype("<i2")
-                per = self.hw.tick_ns // len(v)
-                self._send(
-                    c.ADC_BLOCK,
-                    c.block_payload(
-                        int(v.t_ns[0]), per, 0, c.BLOCK_SIGNAL_VALID, codes.tobytes(), len(v)
-                    ),
-                )
+                # The sample period, not the tick over the samples: a block that a dropout
+                # has cut short still has its samples 1/rate apart.
+                per = round(1e9 / self.torque.sample_rate_hz)
+                flags = c.BLOCK_SIGNAL_VALID if self.signal_valid else 0
+                self._send_block(c.ADC_BLOCK, int(v.t_ns[0]), per, 0, flags, codes)
             if self.motor is not None:
                 st = self.motor.read()
                 for ch, x in (
@@ -286,15 +345,6 @@ class IoUnitEmulator:
             t, counts = self.encoder._read_counts()
             if len(t):
                 raw = (counts & 0xFFFFFFFF).astype(np.uint32).astype("<i4", casting="unsafe")
-                self._send(
-                    c.COUNTER_BLOCK,
-                    c.block_payload(int(t[0]), self.hw.tick_ns, 0, 0, raw.tobytes(), len(t)),
-                )
+                self._send_block(c.COUNTER_BLOCK, int(t[0]), self.hw.tick_ns, 0, 0, raw)
         if s & c.STREAM_STATUS:
-            sensed = self.valve.sensed()
-            di = (sensed == ValveState.ENGAGE) << DI_ENGAGED | (
-                sensed == ValveState.RELEASE
-            ) << DI_RELEASED
-            self._send(
-                c.STATUS, c.STATUS_FMT.pack(t_ns, self._do, di, self._wd_state, 0, self._dac0)
-            )
+            self._status()

@@ -75,6 +75,7 @@ def write(tmp_path: Path, text: str) -> Path:
         ),
         (EMU_CAN, None),
         (GOOD.replace("[valve]\nbackend", "[valve]\nbackand"), "valve.backand"),
+        (GOOD + "[io_unit]\nwatchdog_s = 0.0004\n", "io_unit.watchdog_s"),  # 0 ms on the wire
     ],
 )
 def test_bad_rig_names_file_and_key(tmp_path: Path, text: str, key: str | None) -> None:

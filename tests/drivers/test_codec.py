@@ -45,3 +45,16 @@ def test_block_payload_round_trip_and_length_check() -> None:
     assert c.parse_block(p, "h") == (123, 100_000, 0, 1, (1, 2))
     with pytest.raises(ValueError):
         c.parse_block(p[:-1], "h")
+
+
+@pytest.mark.parametrize(("item", "most"), [("h", 112), ("i", 56)])
+def test_the_largest_block_fits_a_frame_and_a_larger_one_is_refused(item: str, most: int) -> None:
+    # docs/io-unit-protocol.md: 15 header bytes and n samples within the 240-byte payload.
+    assert c.MAX_SAMPLES[item] == most
+    size = 2 if item == "h" else 4
+    p = c.block_payload(0, 100_000, 0, 1, bytes(most * size), most)
+    assert len(p) <= c.MAX_PAYLOAD
+    c.encode(c.ADC_BLOCK, 1, p)
+    assert len(c.parse_block(p, item)[4]) == most
+    with pytest.raises(ValueError, match=f"at most {most}"):
+        c.parse_block(c.block_payload(0, 100_000, 0, 1, bytes((most + 1) * size), most + 1), item)

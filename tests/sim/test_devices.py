@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 
@@ -10,8 +11,9 @@ import pytest
 
 from bench import rig as rigmod
 from calibration.transfer import LinearCalibration
-from drivers.base import ValveState
+from drivers.base import ENCODER_CPR, ValveState
 from drivers.errors import DriveFault
+from drivers.iounit.unit import ANALOG_DRIVE_FAULT_INPUT, AnalogMotorController
 from sim.devices import (
     SimDeadWeightFixture,
     SimEncoder,
@@ -21,9 +23,29 @@ from sim.devices import (
 )
 
 
+def _load(name: str) -> rigmod.Rig:
+    """A shipped rig, or "emulated-analog": the emulated rig with the thesis rig's analog
+    drive (DAC 0, DO 2/3, DI 2 of the I/O unit) in place of the CiA 402 one."""
+    if name != "emulated-analog":
+        return rigmod.load(name)
+    text, source = rigmod.resolve("emulated")
+    text = text.replace('transport = "canopen"', 'transport = "analog"')
+    return rigmod.build(rigmod.parse(text, source))
+
+
 @pytest.fixture(params=["sim", "emulated"])
 def rig(request: pytest.FixtureRequest) -> Iterator[rigmod.Rig]:
-    r = rigmod.load(request.param)
+    r = _load(request.param)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+@pytest.fixture(params=["sim", "emulated", "emulated-analog"])
+def motor_rig(request: pytest.FixtureRequest) -> Iterator[rigmod.Rig]:
+    """The rigs of ``rig`` and the analog motor transport: for the motor's tests."""
+    r = _load(request.param)
     try:
         yield r
     finally:
@@ -38,7 +60,8 @@ def run(r: rigmod.Rig, seconds: float) -> None:
         r.service()
 
 
-def test_motor_ramps_to_speed_and_back(rig: rigmod.Rig) -> None:
+def test_motor_ramps_to_speed_and_back(motor_rig: rigmod.Rig) -> None:
+    rig = motor_rig
     rig.valve.release()  # sleeve to neutral: the motor spins the input shaft only
     run(rig, 0.15)
     s0 = rig.motor.read().speed_rpm
@@ -63,6 +86,11 @@ def test_valve_acts_after_its_delay(rig: rigmod.Rig) -> None:
 
 
 def test_encoder_speed_matches_the_shaft(rig: rigmod.Rig) -> None:
+    rig.valve.engage()  # in gear: the output side, where the encoder sits, turns too
+    rig.motor.enable()
+    rig.motor.set_speed_rpm(600.0)
+    run(rig, 0.5)  # 2000 rpm/s: at speed after 0.3 s
+    rig.encoder.read()  # the spin-up's counts
     values = []
     for _ in range(30):
         run(rig, 0.001)
@@ -76,7 +104,11 @@ def test_encoder_speed_matches_the_shaft(rig: rigmod.Rig) -> None:
         values.append(rig.encoder.read().values)
     counts = np.concatenate(values)
     assert len(counts) >= 30 and np.all(counts == np.round(counts))
-    shaft_rpm = rig.hardware.out.encoder_rad_s * 30 / np.pi
+    assert (np.diff(counts) > 0).all()  # every sample a step on, none lost or repeated
+    out = rig.hardware.out
+    shaft_rpm = out.encoder_rad_s * 30 / np.pi
+    assert shaft_rpm > 300.0  # the shaft turns: the counts have something to show
+    assert rig.encoder.counts == math.floor(out.encoder_angle_rad * (ENCODER_CPR / (2 * math.pi)))
     assert rig.encoder.speed_rpm == pytest.approx(shaft_rpm, abs=5)
     assert rig.encoder.health().ok
 
@@ -100,7 +132,8 @@ def test_stale_when_not_read_and_clock_moves(rig: rigmod.Rig) -> None:
     assert rig.torque_sensor.health().stale
 
 
-def test_drive_fault_latches_until_reset(rig: rigmod.Rig) -> None:
+def test_drive_fault_latches_until_reset(motor_rig: rigmod.Rig) -> None:
+    rig = motor_rig
     sim_motor = rig.sim_devices["motor"]  # the drive behind the driver (itself, for sim)
     assert isinstance(sim_motor, SimMotorSpeedController)
     m = rig.motor
@@ -109,7 +142,9 @@ def test_drive_fault_latches_until_reset(rig: rigmod.Rig) -> None:
     sim_motor.inject_fault(0x2310)
     run(rig, 0.002)
     st = m.read()
-    assert st.fault and not st.enabled and st.fault_code == 0x2310
+    # An analog drive gives no code: its fault relay on the I/O unit's DI 2 says it.
+    code = ANALOG_DRIVE_FAULT_INPUT if isinstance(m, AnalogMotorController) else 0x2310
+    assert st.fault and not st.enabled and st.fault_code == code
     with pytest.raises(DriveFault):
         m.enable()
     m.reset_fault()
@@ -117,6 +152,24 @@ def test_drive_fault_latches_until_reset(rig: rigmod.Rig) -> None:
     m.enable()
     run(rig, 0.002)
     assert m.read().enabled
+
+
+def test_telemetry_dropout_counts_and_goes_stale(rig: rigmod.Rig) -> None:
+    sensor = rig.sim_devices["torque_sensor"]  # behind the I/O unit on the emulated rig
+    assert isinstance(sensor, SimTorqueSensor)
+    ts = rig.torque_sensor
+    run(rig, 0.005)
+    ts.read()
+    sensor.inject_dropout(0.0503)  # ends within a tick: the block after it is cut short
+    run(rig, 0.02)
+    assert len(ts.read()) == 0
+    assert ts.health().stale
+    run(rig, 0.04)
+    b = ts.read()
+    h = ts.health()
+    assert h.dropout_count == 1 and not h.stale
+    assert rig.hardware is not None and b.t_ns[-1] == rig.hardware.t_ns
+    assert (np.diff(b.t_ns) == 100_000).all()  # 10 kHz on, the short block too
 
 
 def _mean_voltage(r: rigmod.Rig, seconds: float) -> float:
@@ -228,21 +281,6 @@ def test_a_straight_true_transfer_samples_as_the_general_path_does() -> None:
             np.testing.assert_allclose(a.values, b.values, rtol=0, atol=1e-12)
             volts.append(a.values)
         assert np.ptp(np.concatenate(volts)) > 0.01  # it did see the torque move
-
-
-def test_telemetry_dropout_counts_and_goes_stale(simrig: rigmod.Rig) -> None:
-    ts = simrig.torque_sensor
-    assert isinstance(ts, SimTorqueSensor)
-    run(simrig, 0.005)
-    ts.read()
-    ts.inject_dropout(0.05)
-    run(simrig, 0.02)
-    assert len(ts.read()) == 0
-    assert ts.health().stale
-    run(simrig, 0.04)
-    ts.read()
-    h = ts.health()
-    assert h.dropout_count == 1 and not h.stale
 
 
 def test_out_of_range_is_flagged_not_extrapolated(simrig: rigmod.Rig) -> None:
