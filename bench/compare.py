@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from pathlib import Path
@@ -41,6 +41,7 @@ FIT_BEFORE_S = 0.05  # the fitted torque window around the test's peak
 FIT_AFTER_S = 0.15
 ENCODER_WINDOW_S = 0.01  # the encoder driver's speed window (drivers.base.Encoder)
 TICK_S = 1e-3  # the bench's control tick
+LAG_STEP_S = 2.5e-4  # the grid of the fine lag search (refined between its points)
 DRIVE_RAMP_RPM_PER_S = 2000.0  # the simulated drive's setpoint ramp (bench/rigs/sim.toml)
 
 
@@ -74,6 +75,7 @@ class Engagement:
     trace: Trace
     commands: Commands | None = None  # what the bench commanded over the whole cycle
     t_fire_s: float = 0.0  # the fire command, bench time
+    collapse_s: float = math.nan  # fire to the speed difference's collapse (collapse_s())
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,7 +112,7 @@ class EngagementMetrics:
     model_peak_nm: float
     peak_err_nm: float
     peak_err_pct: float
-    test_time_s: float
+    test_time_s: float  # fire command to the speed difference's collapse (collapse_s())
     model_time_s: float
     time_err_ms: float
     nrmse: float
@@ -173,7 +175,9 @@ def load(path: Path) -> Recording:
     try:
         rec = read(path)
     except (RecordingError, OSError) as exc:
-        raise CompareError(f"{path}: {exc}") from None
+        text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        # The reader's messages name the file already.
+        raise CompareError(text if str(path) in text else f"{path}: {text}") from None
     if not rec.results:
         raise CompareError(f"{path}: the recording holds no engagement results")
     for ch in ("torque_nm", "encoder_speed_rpm", "motor_speed_rpm"):
@@ -243,16 +247,19 @@ def engagements(rec: Recording) -> list[Engagement]:
                 np.interp(cmd.t_ns[mc], valve.t_ns, valve.values),
                 float(np.interp(rel[-1], mot.t_ns, mot.values)),
             )
+        engaged = v.get("engaged", 0.0) > 0.5
+        response = v.get("valve_response_s", math.nan)
         out.append(
             Engagement(
                 commands=commands,
                 t_fire_s=t_fire / NS,
+                collapse_s=collapse_s(trace, response, te if engaged else math.nan, windowed=True),
                 condition=int(v.get("condition", len(out))),
                 motor_rpm=v.get("motor_rpm", math.nan),
                 dspeed_rpm=v.get("dspeed_rpm", math.nan),
                 dspeed_at_fire_rpm=v.get("dspeed_at_fire_rpm", math.nan),
-                valve_response_s=v.get("valve_response_s", math.nan),
-                engaged=v.get("engaged", 0.0) > 0.5,
+                valve_response_s=response,
+                engaged=engaged,
                 torque_peak_nm=v.get("torque_peak_nm", math.nan),
                 engaging_time_s=te,
                 trace=trace,
@@ -266,13 +273,14 @@ def engagements(rec: Recording) -> list[Engagement]:
 
 @dataclass(frozen=True, slots=True)
 class ModelRun:
-    """The model's engagement: trace, peak and engaging time (fire command to lock-up as
-    the bench would detect it)."""
+    """The model's engagement: trace, peak, engaging time (fire command to lock-up as the
+    bench would detect it) and the collapse of the speed difference (collapse_s())."""
 
     trace: Trace
     engaged: bool
     torque_peak_nm: float
     engaging_time_s: float
+    collapse_s: float
 
 
 def model_engagement(
@@ -312,8 +320,8 @@ def model_engagement(
     t = res.t - s.engage_start_s
     trace = Trace(t, res["t_sensor"], t, res["w_brake"] * RPM, res["w_motor"] * RPM)
     lock = detected_lock_s(trace, response, lock_tolerance_rpm, lock_confirm_s)
-    engaged = math.isfinite(lock)
-    return ModelRun(trace, engaged, s.torque_peak_nm, lock)
+    collapse = collapse_s(trace, response, lock, lock_tolerance_rpm)
+    return ModelRun(trace, math.isfinite(lock), s.torque_peak_nm, lock, collapse)
 
 
 def run_model(
@@ -401,7 +409,8 @@ class _ReplayRig:
         lock = detected_lock_s(trace, response, lock_tolerance_rpm, lock_confirm_s)
         m = (t >= 0.0) & (t <= (lock if math.isfinite(lock) else t[-1]) + AFTER_LOCK_S)
         peak = float(np.max(np.abs(torque[m]))) if m.any() else math.nan
-        return ModelRun(trace, math.isfinite(lock), peak, lock)
+        collapse = collapse_s(trace, response, lock, lock_tolerance_rpm)
+        return ModelRun(trace, math.isfinite(lock), peak, lock, collapse)
 
 
 def replay_engagement(
@@ -426,6 +435,22 @@ def replay_engagement(
     return rig.run(eng, lock_tolerance_rpm, lock_confirm_s)
 
 
+def bench_dspeed(trace: Trace, *, windowed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The speed difference as the bench sees it: ticks (s from fire, 1 ms) and rpm.
+
+    Output side (the brake shaft's encoder speed, over the encoder's 10 ms window) minus
+    motor side. windowed: the trace's output speed is an encoder reading already (a
+    recording); else (the model's brake-shaft speed) it is averaged over the window here.
+    """
+    out, t = trace.output_rpm, trace.speed_t_s
+    if not windowed:
+        dt = float(np.median(np.diff(t))) if t.size > 1 else 1e-4
+        n = max(1, round(ENCODER_WINDOW_S / dt))
+        out = np.convolve(out, np.ones(n) / n)[: out.size]
+    ticks = np.arange(0.0, float(t[-1]), TICK_S) if t.size else np.zeros(0)
+    return ticks, np.interp(ticks, t, out - trace.motor_rpm)
+
+
 def detected_lock_s(
     trace: Trace, valve_response_s: float, tolerance_rpm: float, confirm_s: float
 ) -> float:
@@ -434,13 +459,8 @@ def detected_lock_s(
     The same detector the sequencer uses, on what the bench's sensors would show: the
     brake-shaft speed averaged over the encoder's 10 ms window, minus the motor speed,
     sampled at the 1 ms tick, after the valve's pressure switch would have switched.
-    Measuring both sides alike is what keeps the comparison free of a bias of its own.
     """
-    dt = float(np.median(np.diff(trace.t_s))) if trace.t_s.size > 1 else 1e-4
-    n = max(1, round(ENCODER_WINDOW_S / dt))
-    out = np.convolve(trace.output_rpm, np.ones(n) / n)[: trace.output_rpm.size]
-    ticks = np.arange(0.0, float(trace.t_s[-1]), 1e-3)
-    dspeed = np.interp(ticks, trace.t_s, out - trace.motor_rpm)
+    ticks, dspeed = bench_dspeed(trace)
     det = EngagementDetector(0, math.nan, lock_tolerance_rpm=tolerance_rpm, confirm_s=confirm_s)
     empty_t, empty_v = np.zeros(0, dtype=np.int64), np.zeros(0)
     for tk, dw in zip(ticks, dspeed, strict=True):
@@ -449,6 +469,45 @@ def detected_lock_s(
         if det.lock_ns is not None:
             return det.lock_ns / NS
     return math.nan
+
+
+def collapse_s(
+    trace: Trace,
+    valve_response_s: float,
+    lock_s: float,
+    tolerance_rpm: float = 3.0,
+    *,
+    windowed: bool = False,
+) -> float:
+    """The end of the engagement for the comparison (s from fire; NaN without a lock-up).
+
+    The first time after the pressure switch that the speed difference the bench sees
+    (bench_dspeed, windowed as there) comes within the lock tolerance, between ticks by
+    linear interpolation (a fast collapse crosses the band within one tick): where lock-up
+    begins. The bench's detector (lock_s, which says whether there was one) confirms it
+    only once the driveline's ringing after it has stayed within the tolerance for its
+    confirm time, and the ringing decays by half periods: when a swing peaks near the
+    tolerance, one encoder count decides which half period the detector sees. The
+    collapse is steep, so a count moves it by a fraction of a tick.
+    """
+    if not math.isfinite(lock_s):
+        return math.nan
+    ticks, dspeed = bench_dspeed(trace, windowed=windowed)
+    after = ticks >= (valve_response_s if math.isfinite(valve_response_s) else 0.0)
+    d = dspeed[after]
+    t = ticks[after]
+    if not d.size:
+        return math.nan
+    sign = 1.0 if d[0] >= 0 else -1.0
+    u = sign * d  # the speed difference towards zero from the side it starts on
+    inside = np.flatnonzero(u < tolerance_rpm)
+    if not inside.size:
+        return math.nan
+    i = int(inside[0])
+    if i == 0:
+        return float(t[0])
+    frac = (u[i - 1] - tolerance_rpm) / (u[i - 1] - u[i])
+    return float(t[i - 1] + frac * (t[i] - t[i - 1]))
 
 
 # --- comparing two traces -------------------------------------------------------------------
@@ -488,9 +547,19 @@ def best_lag(test: Engagement, ref: Trace, max_lag_s: float) -> float:
     t_peak_ref = float(ref.t_s[mr][np.argmax(np.abs(ref.torque_nm[mr]))])
     coarse = float(np.clip(t_peak_test - t_peak_ref, -max_lag_s, max_lag_s))
     lo, hi = max(-max_lag_s, coarse - 0.01), min(max_lag_s, coarse + 0.01)
-    lags = np.arange(lo, hi + 1e-12, 2.5e-4)
+    lags = np.arange(lo, hi + 1e-12, LAG_STEP_S)
     sse = [float(np.sum((np.interp(t - lag, ref.t_s, ref.torque_nm) - y) ** 2)) for lag in lags]
-    return float(lags[int(np.argmin(sse))])
+    i = int(np.argmin(sse))
+    if 0 < i < lags.size - 1:
+        # Between the grid's points: the vertex of the parabola through the best and its
+        # neighbours. A shift held to the grid jumps as the parameters move, and so does
+        # the residual; the fit's finite differences would see the jumps, not the slope.
+        a, b, c = sse[i - 1], sse[i], sse[i + 1]
+        curv = a - 2.0 * b + c
+        if curv > 0:
+            step = 0.5 * (a - c) / curv  # within half a step of the best point
+            return float(np.clip(lags[i] + step * LAG_STEP_S, -max_lag_s, max_lag_s))
+    return float(lags[i])
 
 
 def measure(
@@ -519,7 +588,7 @@ def measure(
         peak_lag = 1e3 * (float(t[np.argmax(np.abs(yhat))]) - float(t[np.argmax(np.abs(y))]))
     peak_err = ref_peak - test.torque_peak_nm
     pct = 100.0 * peak_err / test.torque_peak_nm if test.torque_peak_nm else math.nan
-    time_err = 1e3 * (ref_time - test.engaging_time_s)
+    time_err = 1e3 * (ref_time - test.collapse_s)
     reasons = []
     if test.engaged != ref_engaged:
         reasons.append("engaged in one, not the other")
@@ -536,7 +605,7 @@ def measure(
         model_peak_nm=ref_peak,
         peak_err_nm=peak_err,
         peak_err_pct=pct,
-        test_time_s=test.engaging_time_s,
+        test_time_s=test.collapse_s,
         model_time_s=ref_time,
         time_err_ms=time_err,
         nrmse=nrmse,
@@ -566,7 +635,7 @@ def compare_model(
     for i, (e, mr) in enumerate(zip(tests, runs, strict=True)):
         out.models.append(mr.trace)
         out.engagements.append(
-            measure(e, mr.trace, mr.torque_peak_nm, mr.engaging_time_s, mr.engaged, tol)
+            measure(e, mr.trace, mr.torque_peak_nm, mr.collapse_s, mr.engaged, tol)
         )
         if progress is not None:
             progress(i + 1, len(tests))
@@ -586,9 +655,7 @@ def compare_recordings(
             continue
         out.tests.append(e)
         out.models.append(r.trace)
-        out.engagements.append(
-            measure(e, r.trace, r.torque_peak_nm, r.engaging_time_s, r.engaged, tol)
-        )
+        out.engagements.append(measure(e, r.trace, r.torque_peak_nm, r.collapse_s, r.engaged, tol))
     if not out.engagements:
         raise CompareError(f"{other.path}: no engagement with a condition of {rec.path}")
     return out
@@ -620,7 +687,8 @@ def load_saved_simulation(path: Path) -> list[tuple[float, ModelRun]]:
         t = data["t"] - fire
         trace = Trace(t, data["t_sensor"], t, data["w_brake"] * RPM, data["w_motor"] * RPM)
         lock = detected_lock_s(trace, 0.0, 3.0, 0.02)
-        out.append((float(dn), ModelRun(trace, math.isfinite(lock), float(peak), lock)))
+        run = ModelRun(trace, math.isfinite(lock), float(peak), lock, collapse_s(trace, 0.0, lock))
+        out.append((float(dn), run))
     return out
 
 
@@ -640,7 +708,7 @@ def compare_saved(
         out.tests.append(e)
         out.models.append(mr.trace)
         out.engagements.append(
-            measure(e, mr.trace, mr.torque_peak_nm, mr.engaging_time_s, mr.engaged, tol)
+            measure(e, mr.trace, mr.torque_peak_nm, mr.collapse_s, mr.engaged, tol)
         )
     if not out.engagements:
         have = ", ".join(f"{s[0]:+.1f}" for s in saved)
@@ -807,52 +875,134 @@ def estimate_phase(
     return float(fine[int(np.argmin(errs))])
 
 
+def parse_bounds(text: str) -> dict[str, tuple[float, float]]:
+    """--bounds name=lo:hi[,name=lo:hi] as {name: (lo, hi)} (checked against --fit by fit())."""
+    out: dict[str, tuple[float, float]] = {}
+    for item in (i.strip() for i in text.split(",")):
+        name, _, rng = item.partition("=")
+        lo_text, colon, hi_text = rng.partition(":")
+        try:
+            if not name.strip() or not colon:
+                raise ValueError
+            lo, hi = float(lo_text), float(hi_text)
+        except ValueError:
+            raise CompareError(
+                f"--bounds {item!r}: give name=lo:hi, e.g. rig.k_rg=500:3000"
+            ) from None
+        name = name.strip()
+        if name in out:
+            raise CompareError(f"--bounds {name}: given twice")
+        out[name] = (lo, hi)
+    return out
+
+
+def _fit_space(
+    names: Sequence[str], x0: np.ndarray, bounds: Mapping[str, tuple[float, float]]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each parameter's bounds and whether it is fitted on its logarithm.
+
+    On the logarithm by default, within [start/5, start*5]: a stiffness or a damping
+    matters by ratio, and it stays positive. A parameter whose bounds reach zero or below
+    (the user's) is fitted on a linear scale across them; one that starts at zero or
+    below cannot be fitted without them.
+    """
+    lo, hi = np.empty(x0.size), np.empty(x0.size)
+    for i, (name, x) in enumerate(zip(names, x0, strict=True)):
+        if name in bounds:
+            a, b = bounds[name]
+            given = f"--bounds {name}={a:g}:{b:g}"
+            if not (math.isfinite(a) and math.isfinite(b)):
+                raise CompareError(f"{given}: the bounds must be finite numbers")
+            if not a < b:
+                raise CompareError(f"{given}: the lower bound must be below the upper")
+            if not a <= x <= b:
+                raise CompareError(
+                    f"{given}: the start value {x:g} (from --params or the defaults) lies "
+                    "outside; the fit starts there"
+                )
+        elif x > 0:
+            a, b = x / 5.0, x * 5.0
+        else:
+            raise CompareError(
+                f"--fit {name}: starts at {x:g}; without --bounds a parameter is fitted on "
+                "the logarithm of its value (within [start/5, start*5]), which needs a start "
+                f"above zero. Give --bounds {name}=LO:HI around the start (LO <= 0 fits it "
+                "on a linear scale), or a positive start with --params"
+            )
+        lo[i], hi[i] = a, b
+    return lo, hi, lo > 0
+
+
 def fit(
     rec: Recording,
     names: Sequence[str],
     params: Params,
     *,
-    bounds: Sequence[tuple[float, float]] | None = None,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
     tol: Tolerances = Tolerances(),
     topology: str | None = None,
     synchronizer: str | None = None,
     max_evaluations: int = 60,
 ) -> FitResult:
-    """Least-squares estimate of the named parameters from the recording's engagements."""
+    """Least-squares estimate of the named parameters from the recording's engagements.
+
+    bounds: (lo, hi) for some or all of the names (the others: [start/5, start*5]).
+    """
     if not names:
         raise CompareError("--fit: name at least one parameter")
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            raise CompareError(f"--fit {name}: named twice")
+    bounds = dict(bounds or {})
+    for name in bounds:
+        if name not in names:
+            raise CompareError(
+                f"--bounds {name}: not one of the parameters of --fit ({', '.join(names)})"
+            )
+    x0 = np.array([parameter(params, n) for n in names])
+    lo, hi, log = _fit_space(names, x0, bounds)
+    # The fit moves z = 1 + the logarithm of the value over the start's, or 1 + the value's
+    # distance from the start over the bounds' width: steps of 0.01 in z are 1 % of the
+    # value, or of the width. Not 0 at the start: least_squares' first trust region is
+    # |z|, and a start on a bound (nudged off it by 1e-10) would leave it none.
+    width = np.where(log, 1.0, hi - lo)
+    z_lo, z_hi = 1.0 + (lo - x0) / width, 1.0 + (hi - x0) / width
+    z_lo[log], z_hi[log] = 1.0 + np.log(lo[log] / x0[log]), 1.0 + np.log(hi[log] / x0[log])
+
+    def value(z: np.ndarray) -> np.ndarray:
+        x = x0 + (z - 1.0) * width
+        x[log] = x0[log] * np.exp(z[log] - 1.0)
+        return x
+
     topo, sync = plant_of(rec)
     topo, sync = topology or topo, synchronizer or sync
     tests = engagements(rec)
-    x0 = np.array([parameter(params, n) for n in names])
-    if bounds is None:
-        bounds = [(v / 5.0, v * 5.0) if v > 0 else (-1.0, 1.0) for v in x0]
-    lo = np.array([b[0] for b in bounds])
-    hi = np.array([b[1] for b in bounds])
-    if np.any(x0 <= lo) or np.any(x0 >= hi):
-        raise CompareError(f"--fit: the start values {x0.tolist()} are not inside the bounds")
-
     pitch = params.synchronizer.pitch_rad
     phases = [
         estimate_phase(e, params, topo, sync, pitch) if e.commands is None else None for e in tests
     ]
+    calls = 0
 
-    def fun(z: np.ndarray) -> np.ndarray:  # z: log of the parameters (all positive here)
-        return residuals(tests, with_values(params, names, np.exp(z)), topo, sync, tol, phases)
+    def fun(z: np.ndarray) -> np.ndarray:
+        nonlocal calls
+        calls += 1
+        return residuals(
+            tests, with_values(params, names, value(z).tolist()), topo, sync, tol, phases
+        )
 
-    z0 = np.log(x0)
+    z0 = np.ones(x0.size)
     before = compare_model(rec, params, tol, topology=topo, synchronizer=sync)
     r0 = fun(z0)
     sol = least_squares(
         fun,
         z0,
-        bounds=(np.log(lo), np.log(hi)),
+        bounds=(z_lo, z_hi),
         diff_step=0.01,
         x_scale=1.0,
         max_nfev=max_evaluations,
         method="trf",
     )
-    est = np.exp(sol.x)
+    est = np.clip(value(sol.x), lo, hi)
     m, n = sol.fun.size, sol.x.size
     s2 = 2.0 * sol.cost / max(m - n, 1)
     # The residuals are samples of smooth signals, not independent: neighbours share
@@ -865,7 +1015,8 @@ def fit(
     s2 *= (1.0 + rho) / (1.0 - rho)
     try:
         cov_z = s2 * np.linalg.inv(sol.jac.T @ sol.jac)
-        ci = 1.96 * np.sqrt(np.clip(np.diag(cov_z), 0.0, None)) * est  # delta method: d x = x d z
+        # The delta method back from z: d x = x d z on the logarithm, width d z on the line.
+        ci = 1.96 * np.sqrt(np.clip(np.diag(cov_z), 0.0, None)) * np.where(log, est, width)
     except np.linalg.LinAlgError:
         ci = np.full(n, math.nan)
     fitted = with_values(params, names, est)
@@ -878,7 +1029,7 @@ def fit(
         bounds=[(float(a), float(b)) for a, b in zip(lo, hi, strict=True)],
         cost_start=0.5 * float(r0 @ r0),
         cost_end=float(sol.cost),
-        evaluations=int(sol.nfev),
+        evaluations=calls,
         params=fitted,
         before=before,
         after=after,

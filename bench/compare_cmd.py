@@ -20,6 +20,7 @@ from bench.compare import (
     compare_saved,
     fit,
     load,
+    parse_bounds,
 )
 from bench.term import error_text
 from sim import ParameterError, load_params
@@ -31,8 +32,8 @@ def _f(v: float, fmt: str) -> str:
 
 def _table(c: Comparison, title: str) -> Table:
     t = Table(title=title)
-    cols = ("#", "dspeed", "peak test", "peak ref", "peak err", "t_eng test", "t_eng ref",
-            "t err", "NRMSE", "fit", "lag", "result")  # fmt: skip
+    cols = ("#", "dspeed", "peak test", "peak ref", "peak err", "peak err %", "t_eng test",
+            "t_eng ref", "t err", "NRMSE", "fit", "lag", "peak lag", "result")  # fmt: skip
     for col in cols:
         t.add_column(col, justify="left" if col == "result" else "right")
     for m in c.engagements:
@@ -41,6 +42,7 @@ def _table(c: Comparison, title: str) -> Table:
             _f(m.dspeed_at_fire_rpm, "+.1f") + " rpm",
             _f(m.test_peak_nm, ".2f") + " Nm",
             _f(m.model_peak_nm, ".2f") + " Nm",
+            _f(m.peak_err_nm, "+.2f") + " Nm",
             _f(m.peak_err_pct, "+.1f") + " %",
             _f(m.test_time_s * 1e3, ".0f") + " ms",
             _f(m.model_time_s * 1e3, ".0f") + " ms",
@@ -48,6 +50,7 @@ def _table(c: Comparison, title: str) -> Table:
             _f(m.nrmse, ".3f"),
             _f(m.fit_pct, ".1f") + " %",
             _f(m.lag_ms, "+.1f") + " ms",
+            _f(m.peak_lag_ms, "+.1f") + " ms",
             "[green]pass[/]" if m.passed else f"[red]FAIL[/] {m.reason}",
         )
     return t
@@ -92,8 +95,17 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--fit",
                 help="Estimate these parameters from the recording (comma separated, "
-                "section.field, e.g. rig.k_rg,rig.c_sensor), by least squares within "
-                "[start/5, start*5].",
+                "section.field, e.g. rig.k_rg,rig.c_sensor), by least squares on the "
+                "logarithm of each within [start/5, start*5] unless --bounds says otherwise.",
+            ),
+        ] = None,
+        bounds_text: Annotated[
+            str | None,
+            typer.Option(
+                "--bounds",
+                help="With --fit: bounds of some of its parameters, name=lo:hi[,name=lo:hi] "
+                "(e.g. rig.k_rg=500:3000), around the start value. Bounds that reach zero "
+                "or below fit the parameter on a linear scale (needed for a start of zero).",
             ),
         ] = None,
         write_params: Annotated[
@@ -138,14 +150,20 @@ def register(app: typer.Typer) -> None:
         (drive setpoint, valve), from the start of its cycle, with the recording's plant
         topology and synchronizer. Model and test are lined up on the fire command and the
         shift refined by the torque (within --max-lag-ms). Reported per engagement: torque
-        peak error, engaging-time error, NRMSE and fit of the torque over the engagement
-        window, the lag; pass/fail against the tolerances. Exit code 0 when every
-        engagement passes, 1 when one does not, 2 for bad input.
+        peak error, engaging-time error (fire command to the collapse of the speed
+        difference, measured alike on both sides), NRMSE and fit of the torque over the
+        engagement window, the lags; pass/fail against the tolerances. Exit code 0 when
+        every engagement passes, 1 when one does not, 2 for bad input.
         """
         err = Console(stderr=True)
         out = Console()
         tol = Tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
         try:
+            for given, option in ((write_params, "--write-params"), (bounds_text, "--bounds")):
+                if given is not None and fit_names is None:
+                    raise CompareError(f"{option} goes with --fit (there is nothing fitted)")
+            if fit_names is not None and against is not None:
+                raise CompareError("--fit fits the model: it does not go with --against")
             rec = load(recording)
             params = load_params(params_file)
             if brake_current is not None:
@@ -156,10 +174,11 @@ def register(app: typer.Typer) -> None:
             elif against is not None:
                 result = compare_recordings(rec, load(against), tol)
                 fitted = None
-            elif fit_names:
+            elif fit_names is not None:
                 names = [n.strip() for n in fit_names.split(",") if n.strip()]
+                bounds = parse_bounds(bounds_text) if bounds_text is not None else None
                 with err.status(f"fitting {', '.join(names)} to {recording}"):
-                    fitted = fit(rec, names, params, tol=tol)
+                    fitted = fit(rec, names, params, bounds=bounds, tol=tol)
                 result = fitted.after
             else:
                 fitted = None
@@ -183,7 +202,7 @@ def register(app: typer.Typer) -> None:
                     strict=True,
                 ):  # fmt: skip
                     ft.add_row(
-                        n, f"{s0:.5g}", f"{e:.5g}", f"± {c:.3g}", f"[{b[0]:.3g}, {b[1]:.3g}]"
+                        n, f"{s0:.5g}", f"{e:.5g}", f"± {c:.3g}", f"[{b[0]:.5g}, {b[1]:.5g}]"
                     )
                 out.print(ft)
                 out.print(

@@ -63,7 +63,7 @@ def plot_comparison(c: Comparison, folder: Path) -> list[Path]:
     a2.plot(dn, [1e3 * m.test_time_s for m in c.engagements], "o", label="test")
     a2.plot(dn, [1e3 * m.model_time_s for m in c.engagements], "x", label=ref)
     a2.set_xlabel("speed difference at firing (rpm)")
-    a2.set_ylabel("engaging time, fire to lock-up (ms)")
+    a2.set_ylabel("engaging time, fire to the speed collapse (ms)")
     a2.legend()
     path = folder / "summary.png"
     fig.savefig(path, dpi=90)
