@@ -1,4 +1,11 @@
-"""Commands on recordings: info, view, replay, recover, export."""
+"""Commands on recordings: info, view, replay, recover, export.
+
+Exit codes (docs/recording-format.md): 0 the file read whole; 2 a file that cannot be read
+(not MCAP, another schema, empty, missing, truncated inside its header) or a partial
+result: an unfinished file, or one with problems (a missing or empty channel, a damaged
+chunk), which is shown, labelled partial, with its problems. ``recover`` exits 0 once it
+has written a finished copy.
+"""
 
 from __future__ import annotations
 
@@ -51,6 +58,23 @@ def _warn_unfinished(rec: Recording) -> None:
         )
 
 
+def _exit_if_partial(rec: Recording, *, listed: bool = False) -> None:
+    """Exit 2 after the output of a partial recording, with its problems (unless listed)."""
+    if not rec.partial:
+        return
+    if not listed:
+        for p in rec.problems:
+            console.print(f"[yellow]problem:[/] {p}", highlight=False)
+    n = len(rec.problems)
+    what = "is unfinished" if not rec.finished else f"has {n} problem{'s' * (n != 1)}"
+    console.print(
+        f"[yellow]partial result:[/] {rec.path} {what}; what was shown is what could be "
+        "read (exit code 2)",
+        highlight=False,
+    )
+    raise typer.Exit(2)
+
+
 def info_cmd(
     run: RunArg,
     as_json: Annotated[bool, typer.Option("--json", help="Print as one JSON object.")] = False,
@@ -59,6 +83,7 @@ def info_cmd(
     rec = _load(run)
     if as_json:
         typer.echo(json.dumps(rec.summary(), indent=2))
+        _exit_if_partial(rec)
         return
     out = Console()
     out.print(_status_line(rec), highlight=False)
@@ -66,6 +91,8 @@ def info_cmd(
     for k, v in rec.metadata.to_json().items():
         if k == "model_parameters" and v:
             v = f"{len(v)} characters of JSON"
+        elif k == "channels" and v:
+            v = f"{len(v)} declared"
         if v not in ("", None, {}):
             meta.add_row(k, str(v))
     out.print(meta)
@@ -91,14 +118,19 @@ def info_cmd(
     if rec.attachments:
         out.print("attachments: " + ", ".join(sorted(rec.attachments)))
     for p in rec.problems:
-        out.print(f"[yellow]problem:[/] {p}", highlight=False)
+        out.print(f"[yellow]problem:[/] {p}", highlight=False, soft_wrap=True)
+    _exit_if_partial(rec, listed=True)
 
 
 def _status_line(rec: Recording) -> str:
     s = rec.status
     text = f"status: [bold]{s.state.value}[/]" + (f" ({s.reason})" if s.reason else "")
     state = "finished" if rec.finished else "UNFINISHED"
-    return text + f"; {rec.duration_s:.3f} s recorded; file {state}"
+    text += f"; {rec.duration_s:.3f} s recorded; file {state}"
+    if rec.partial:
+        n = len(rec.problems)
+        text += f"; PARTIAL ({n} problem{'s' * (n != 1)}, listed below)"
+    return text
 
 
 def replay_cmd(
@@ -120,13 +152,13 @@ def replay_cmd(
     rec = _load(run)
     if redetect_:
         _print_redetect(rec)
-        return
-    if as_json:
+    elif as_json:
         typer.echo(json.dumps(rec.summary(), indent=2))
     else:
         _print_replay(rec)
-    if rerun:
+    if rerun and not redetect_:
         _view(rec, None)
+    _exit_if_partial(rec)
 
 
 def _print_redetect(rec: Recording) -> None:
@@ -210,8 +242,11 @@ def _view(rec: Recording | Path, save: Path | None) -> None:
             loaded, rows = rerun_export.convert(rec, target)
             _warn_unfinished(loaded)
         else:
-            rows = rerun_export.export_rrd(rec, target)
-        console.print(f"{target} written ({sum(rows.values())} rows in {len(rows)} entities)")
+            loaded, rows = rec, rerun_export.export_rrd(rec, target)
+        partial = " of a PARTIAL recording" if loaded.partial else ""
+        console.print(
+            f"{target} written ({sum(rows.values())} rows in {len(rows)} entities{partial})"
+        )
         if save is None:
             rerun_export.spawn_viewer(target)
     except RecordingError as exc:
@@ -219,6 +254,8 @@ def _view(rec: Recording | Path, save: Path | None) -> None:
     except OSError as exc:
         what = "write" if exc.filename is None or Path(exc.filename) == target else "read"
         _fail(f"cannot {what} {exc.filename or target}: {exc.strerror or exc}")
+    if isinstance(rec, Path):
+        _exit_if_partial(loaded)
 
 
 def recover_cmd(
@@ -249,14 +286,15 @@ def export_cmd(
         ExportFormat.csv
     ),
 ) -> None:
-    """Write each channel to a file of its own (t_s and value columns), plus events and results."""
+    """Write each channel to a file of its own (t_ns and value columns), plus events and results."""
     rec = _load(run)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         n = _export(rec, out_dir, fmt)
     except OSError as exc:
         _fail(f"cannot write in {out_dir}: {exc.strerror}")
-    console.print(f"{n} files written to {out_dir}")
+    console.print(f"{n} files written to {out_dir}" + (" (PARTIAL)" if rec.partial else ""))
+    _exit_if_partial(rec)
 
 
 def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> int:

@@ -23,7 +23,7 @@ from typing import Any
 
 from bench import rig as rigs
 from bench.sequence import Condition, Sequence, SequenceFileError, load
-from bench.sequencer import EXIT_ABORTED, Outcome, Sequencer
+from bench.sequencer import EXIT_ABORTED, Outcome, Sequencer, recorded_channels
 from recordings import (
     Event,
     EventKind,
@@ -34,6 +34,7 @@ from recordings import (
     RunState,
     Sample,
     read,
+    signal_topic,
 )
 
 _SWITCH_INTERVAL_S = 0.05
@@ -111,6 +112,7 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
                 "operator: Ctrl-C (stopped after the current engagement)",
                 immediate=False,
                 exit_code=EXIT_ABORTED,
+                action="ctrl-c",
             )
             notify(
                 "Ctrl-C: finishing the current engagement, then the safe state "
@@ -122,12 +124,17 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
                 "operator: Ctrl-C twice (stopped at once)",
                 immediate=True,
                 exit_code=EXIT_ABORTED,
+                action="ctrl-c twice",
             )
             notify("Ctrl-C again: stopping now (the safe state still runs)")
 
     def on_term(_sig: int, _frame: FrameType | None) -> None:
         seq.request_stop(
-            RunState.aborted, "SIGTERM: stopped at once", immediate=True, exit_code=EXIT_ABORTED
+            RunState.aborted,
+            "SIGTERM: stopped at once",
+            immediate=True,
+            exit_code=EXIT_ABORTED,
+            action="sigterm",
         )
 
     old_int = signal.signal(signal.SIGINT, on_int)
@@ -323,5 +330,6 @@ def _metadata(rig: rigs.Rig, seq: Sequence, rig_source: str, resumed_from: str) 
         backend=",".join(sorted(set(rig.backends.values()))),
         seed=rig.config.rig.seed,
         t0_ns=rig.clock.now_ns(),
+        channels={signal_topic(n, p): u for n, u, p in recorded_channels(hw is not None)},
         extra=extra,
     )

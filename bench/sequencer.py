@@ -76,6 +76,33 @@ _SPIN_UP, _WAIT_STABLE, _RELEASE, _SET_DSPEED, _ARM = (
 _DETECT, _HOLD, _COOL_DOWN = Step.DETECT, Step.HOLD, Step.COOL_DOWN
 
 
+# The channels a run records, (name, unit, plant): one value a tick, the simulated plant's
+# true state only on a simulated rig, then the blocks the sensors deliver.
+_TICK_CHANNELS = [
+    ("motor_speed_cmd_rpm", "rpm", False),
+    ("motor_speed_rpm", "rpm", False),
+    ("motor_torque_nm", "Nm", False),
+    ("encoder_speed_rpm", "rpm", False),
+    ("valve_cmd", "-1 release / 0 vent / +1 engage", False),
+    ("valve_state", "-1 release / 0 vent / +1 engage, NaN between", False),
+]
+_PLANT_CHANNELS = [
+    ("sleeve_travel_m", "m", True),
+    ("stage", "-", True),
+    ("sleeve_speed_rpm", "rpm", True),
+    ("dog_speed_rpm", "rpm", True),
+    ("ring_speed_rpm", "rpm", True),
+    ("sensor_torque_nm", "Nm", True),
+]
+_BLOCK_CHANNELS = [("encoder_counts", "counts"), ("torque_v", "V"), ("torque_nm", "Nm")]
+
+
+def recorded_channels(simulated: bool) -> list[tuple[str, str, bool]]:
+    """Every channel a run records, as (name, unit, plant); the plant's on a simulated rig."""
+    scalars = _TICK_CHANNELS + (_PLANT_CHANNELS if simulated else [])
+    return scalars + [(name, unit, False) for name, unit in _BLOCK_CHANNELS]
+
+
 # Exit codes of `harpoon-bench run` (docs/sequences.md).
 EXIT_OK = 0
 EXIT_FAILED_CRITERIA = 1
@@ -94,6 +121,7 @@ class StopRequest:
     reason: str
     immediate: bool
     exit_code: int
+    action: str = ""  # the operator's action ("ctrl-c", "sigterm"), "" for the bench's own
 
 
 @dataclass(slots=True)
@@ -187,6 +215,7 @@ class Sequencer:
         self._recovering = False
         self._last_row_ok = True
         self._stop: StopRequest | None = None
+        self._stop_noted: StopRequest | None = None
         self._stop_lock = threading.Lock()
         self._in_safe = False
         self._beat = time.monotonic()
@@ -202,26 +231,9 @@ class Sequencer:
         self.valve_sensed: ValveState | None = None
         self._motor_status = rig.motor.read()
         sim = rig.hardware is not None
-        scalars = [
-            ("motor_speed_cmd_rpm", "rpm", False),
-            ("motor_speed_rpm", "rpm", False),
-            ("motor_torque_nm", "Nm", False),
-            ("encoder_speed_rpm", "rpm", False),
-            ("valve_cmd", "-1 release / 0 vent / +1 engage", False),
-            ("valve_state", "-1 release / 0 vent / +1 engage, NaN between", False),
-        ]
-        if sim:
-            scalars += [
-                ("sleeve_travel_m", "m", True),
-                ("stage", "-", True),
-                ("sleeve_speed_rpm", "rpm", True),
-                ("dog_speed_rpm", "rpm", True),
-                ("ring_speed_rpm", "rpm", True),
-                ("sensor_torque_nm", "Nm", True),
-            ]
         self._buf = ChannelBuffer(
-            scalars,
-            [("encoder_counts", "counts"), ("torque_v", "V"), ("torque_nm", "Nm")],
+            _TICK_CHANNELS + (_PLANT_CHANNELS if sim else []),
+            _BLOCK_CHANNELS,
             self._emit,
             flush_ticks=max(1, round(0.1 * NS / self.clock.tick_ns)),
         )
@@ -229,13 +241,17 @@ class Sequencer:
     # -- outside world -------------------------------------------------------------------
 
     def request_stop(
-        self, state: RunState, reason: str, *, immediate: bool, exit_code: int
+        self, state: RunState, reason: str, *, immediate: bool, exit_code: int, action: str = ""
     ) -> None:
-        """Ask the loop to stop (thread and signal safe); the first immediate request wins."""
+        """Ask the loop to stop (thread and signal safe); the first immediate request wins.
+
+        ``action`` names the operator's action that asked (``ctrl-c``, ``sigterm``): the
+        loop records it as an operator event when it sees the request.
+        """
         with self._stop_lock:
             cur = self._stop
             if cur is None or (immediate and not cur.immediate):
-                self._stop = StopRequest(state, reason, immediate, exit_code)
+                self._stop = StopRequest(state, reason, immediate, exit_code, action)
 
     @property
     def stop_requested(self) -> StopRequest | None:
@@ -265,8 +281,10 @@ class Sequencer:
                 self._beat = monotonic()
                 tick()
                 stop = self._stop
-                if stop is not None and (stop.immediate or self._at_boundary()):
-                    break
+                if stop is not None:
+                    self._note_stop(stop)
+                    if stop.immediate or self._at_boundary():
+                        break
                 if on_tick is not None:
                     on_tick(self)
                 self._watchdog_armed = True
@@ -275,7 +293,11 @@ class Sequencer:
         except BaseException as exc:  # every exception still reaches the safe state
             if isinstance(exc, KeyboardInterrupt):
                 self.request_stop(
-                    RunState.aborted, "operator: interrupt", immediate=True, exit_code=EXIT_ABORTED
+                    RunState.aborted,
+                    "operator: interrupt",
+                    immediate=True,
+                    exit_code=EXIT_ABORTED,
+                    action="interrupt",
                 )
             elif isinstance(exc, DeviceError):  # a lost link, a refused command: the rig's
                 self.request_stop(
@@ -293,6 +315,8 @@ class Sequencer:
                 )
         finally:
             self._watchdog_armed = False
+            if self._stop is not None:
+                self._note_stop(self._stop)
             self._safe_state()
             self._watchdog_stop.set()
             watchdog.join(timeout=1.0)
@@ -324,6 +348,15 @@ class Sequencer:
             deadline_misses=self.clock.deadline_misses,
             worst=dict(self.limits.worst),
         )
+
+    def _note_stop(self, stop: StopRequest) -> None:
+        """Record an operator's stop request as an event, once, from the loop's thread.
+
+        Not from the signal handler that asks: it may run in the middle of a listener.
+        """
+        if stop.action and stop is not self._stop_noted:
+            self._stop_noted = stop
+            self._event(EventKind.operator, stop.action, stop.state.value, detail=stop.reason)
 
     def _at_boundary(self) -> bool:
         """Between engagements: where a 'finish the current one' stop takes effect."""

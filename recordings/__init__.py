@@ -18,6 +18,7 @@ from recordings.types import (
     RunStatus,
     Sample,
     SignalBlock,
+    signal_topic,
 )
 from recordings.writer import Recorder
 
@@ -37,4 +38,5 @@ __all__ = [
     "read",
     "recover",
     "replay",
+    "signal_topic",
 ]

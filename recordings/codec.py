@@ -22,6 +22,15 @@ EVENT_SCHEMA = f"{schema.PACKAGE}.Event"
 RESULT_SCHEMA = f"{schema.PACKAGE}.ResultRow"
 
 
+def split_signal_topic(topic: str) -> tuple[str, bool]:
+    """Return (channel, plant) of a signal topic; ValueError for any other topic."""
+    for prefix, plant in ((SIGNAL_PREFIX, False), (PLANT_PREFIX, True)):
+        name = topic.removeprefix(prefix)
+        if name != topic and name and not name.startswith("/"):
+            return name, plant
+    raise ValueError(f"topic {topic!r}: not {SIGNAL_PREFIX}<channel> or {PLANT_PREFIX}<channel>")
+
+
 def encode(sample: Event | ResultRow) -> bytes:
     """Serialize an event or result row (signal blocks go through schema.encode_signal_block)."""
     if isinstance(sample, Event):

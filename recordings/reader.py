@@ -41,7 +41,9 @@ class Recording:
     ``status`` is what to report: the last recorded status if the file was finished,
     ``unfinished`` (with the last recorded status in the reason) if it was not.
     ``signals`` and ``plant`` map channel names to one SignalBlock each, the whole run.
-    ``problems`` lists what the reader had to skip or could not read, one line each.
+    ``problems`` lists what the reader had to skip or could not read, one line each (a
+    line that would repeat is written once, with the count). A recording with problems, or
+    an unfinished one, is ``partial``: what it holds is not the whole run.
     """
 
     path: Path
@@ -79,6 +81,11 @@ class Recording:
         return max(ts) if ts else None
 
     @property
+    def partial(self) -> bool:
+        """True if the file is unfinished or the reader found problems in it."""
+        return not self.finished or bool(self.problems)
+
+    @property
     def duration_s(self) -> float:
         """Time from the first to the last sample or event."""
         a, b = self.t_start_ns, self.t_end_ns
@@ -89,6 +96,7 @@ class Recording:
         return {
             "path": str(self.path),
             "finished": self.finished,
+            "partial": self.partial,
             "status": self.status.state.value,
             "reason": self.status.reason,
             "recorded_status": None
@@ -128,6 +136,10 @@ class _Walk:
     attachments: list[Attachment] = field(default_factory=list)
     skipped_topics: set[str] = field(default_factory=set)
     message_count: int = 0
+    counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages read
+    summary_counts: dict[int, int] | None = None  # the same, from a finished file's summary
+    unknown: dict[int, int] = field(default_factory=dict)  # channel id -> messages skipped
+    undecodable: dict[str, tuple[int, int, str]] = field(default_factory=dict)
 
 
 class _Walker:
@@ -139,16 +151,26 @@ class _Walker:
     def samples(self, raw: list[Message] | None = None) -> Iterator[tuple[int, Sample]]:
         """Yield (log_time, sample) in file order; keep raw messages in ``raw`` if given."""
         w = self.w
+        # A finished file's summary repeats its schemas and channels: with them, a chunk
+        # lost to damage does not take the channels it registered, and later chunks read.
+        summary = scan.read_summary(w.state.path)
+        if summary is not None:
+            w.schemas.update((sc.id, sc) for sc in summary.schemas)
+            w.channels.update((ch.id, ch) for ch in summary.channels)
+            w.summary_counts = summary.message_counts
+        counts = w.counts
         for rec in scan.records(w.state):
             if isinstance(rec, Message):
-                ch = w.channels.get(rec.channel_id)
+                cid = rec.channel_id
+                ch = w.channels.get(cid)
                 sc = w.schemas.get(ch.schema_id) if ch is not None else None
                 if ch is None or sc is None:
-                    w.state.problems.append(f"message on unknown channel {rec.channel_id} skipped")
+                    w.unknown[cid] = w.unknown.get(cid, 0) + 1
                     continue
                 if raw is not None:
                     raw.append(rec)
                 w.message_count += 1
+                counts[cid] = counts.get(cid, 0) + 1
                 if sc.name not in (codec.SIGNAL_SCHEMA, codec.EVENT_SCHEMA, codec.RESULT_SCHEMA):
                     if ch.topic not in w.skipped_topics:
                         w.skipped_topics.add(ch.topic)
@@ -160,9 +182,8 @@ class _Walker:
                 try:
                     sample = codec.decode(sc.name, ch.topic, rec.data)
                 except (DecodeError, ValueError, KeyError) as exc:
-                    w.state.problems.append(
-                        f"topic {ch.topic}: message at t={rec.log_time} ns undecodable ({exc})"
-                    )
+                    n, t, why = w.undecodable.get(ch.topic, (0, rec.log_time, str(exc)))
+                    w.undecodable[ch.topic] = (n + 1, t, why)
                     continue
                 yield rec.log_time, sample
             elif isinstance(rec, Channel):
@@ -175,6 +196,16 @@ class _Walker:
                 w.attachments.append(rec)
             elif isinstance(rec, Header):
                 w.header = rec
+        for cid, n in w.unknown.items():
+            w.state.problems.append(
+                f"{_count(n, 'message')} on unknown channel {cid} skipped "
+                "(its Channel record was lost)"
+            )
+        for topic, (n, t, why) in w.undecodable.items():
+            w.state.problems.append(
+                f"topic {topic}: {_count(n, 'message')} undecodable, skipped "
+                f"(the first at t={t} ns: {why})"
+            )
 
     def check_is_recording(self) -> None:
         """Raise RecordingError unless the file is one of ours (by header, metadata or schema)."""
@@ -184,6 +215,11 @@ class _Walker:
             or any(m.name == codec.RUN_RECORD for m in w.metadata)
             or any(s.name.startswith("harpoon.recordings.") for s in w.schemas.values())
         )
+        if not ours and w.header is None and not w.state.finished:
+            raise RecordingError(
+                f"{w.state.path}: truncated: the file ends after {w.state.size} bytes, "
+                "inside its first record; nothing of a recording is left to read"
+            )
         if not ours:
             raise RecordingError(
                 f"{w.state.path}: an MCAP file, but not a harpoon-bench recording "
@@ -222,12 +258,30 @@ def read(
             results.append(s)
     walker.check_is_recording()
     w = walker.w
+    meta, statuses = _provenance(w)
+    problems = w.state.problems
     # Channels registered but never written to (declared, or the run ended first) show empty.
     for ch in w.channels.values():
         sc = w.schemas.get(ch.schema_id)
         if sc is not None and sc.name == codec.SIGNAL_SCHEMA and ch.topic not in blocks:
             blocks[ch.topic] = []
-            w.state.problems.append(f"channel {ch.topic}: no samples")
+            problems.append(f"channel {ch.topic}: no samples")
+    found = {ch.topic for ch in w.channels.values()}
+    for topic in meta.channels:
+        if topic not in found:
+            problems.append(f"channel {topic}: in the run's channel list, but not in the file")
+    if w.summary_counts is not None:
+        lost = {
+            w.channels[cid].topic: (n - w.counts.get(cid, 0), n)
+            for cid, n in sorted(w.summary_counts.items())
+            if n > w.counts.get(cid, 0) and cid in w.channels
+        }
+        if lost:
+            problems.append(
+                f"{_count(sum(a for a, _ in lost.values()), 'message')} lost (the file's "
+                "summary counts them, its data section does not hold them): "
+                + ", ".join(f"{topic} {a} of {n}" for topic, (a, n) in lost.items())
+            )
     units = {ch.topic: ch.metadata.get("unit", "") for ch in w.channels.values()}
     signals: dict[str, SignalBlock] = {}
     plant: dict[str, SignalBlock] = {}
@@ -239,7 +293,6 @@ def read(
         v = np.concatenate([b.values for b in bs]) if bs else np.empty(0, np.float64)
         (plant if is_plant else signals)[name] = SignalBlock(name, unit, t, v, is_plant)
 
-    meta, statuses = _provenance(w)
     recorded = statuses[-1] if statuses else None
     if w.state.finished:
         status = recorded or RunStatus(RunState.unfinished, "no status record in the file")
@@ -261,7 +314,7 @@ def read(
         results=results,
         attachments={a.name: AttachedFile(a.name, a.media_type, a.data) for a in w.attachments},
         statuses=statuses,
-        problems=list(w.state.problems),
+        problems=_once(problems),
         lost_bytes=w.state.lost_bytes,
         message_count=w.message_count,
     )
@@ -282,6 +335,18 @@ def _provenance(w: _Walk, *, report: bool = True) -> tuple[Metadata, list[RunSta
             if report:
                 w.state.problems.append(f"metadata record {m.name!r} unreadable ({exc})")
     return meta, statuses
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n} {what}" + ("" if n == 1 else "s")
+
+
+def _once(lines: list[str]) -> list[str]:
+    """Each line once, in first-seen order, with the count where it repeated."""
+    seen: dict[str, int] = {}
+    for line in lines:
+        seen[line] = seen.get(line, 0) + 1
+    return [line if n == 1 else f"{line} ({n} times)" for line, n in seen.items()]
 
 
 def iter_samples(path: str | Path) -> Iterator[tuple[int, Sample]]:

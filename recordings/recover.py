@@ -51,7 +51,7 @@ def recover(path: str | Path, out: str | Path | None = None, *, force: bool = Fa
     )
     tmp = dst.with_name(dst.name + ".part")
     with open(tmp, "wb") as f:
-        mw = Writer(f, compression=CompressionType.ZSTD)
+        mw = Writer(f, compression=CompressionType.ZSTD, enable_data_crcs=True)
         library = w.header.library if w.header is not None else codec.LIBRARY
         mw.start(profile=w.header.profile if w.header is not None else "", library=library)
         schema_ids = {

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -29,13 +30,19 @@ from mcap.records import (
     Message,
     Metadata,
     Schema,
+    Statistics,
 )
 from mcap.stream_reader import breakup_chunk
+from zstandard import ZstdError
 
 from recordings.types import RecordingError
 
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")
+_FOOTER = struct.Struct("<QQI")  # summary_start, summary_offset_start, summary_crc
+# What decoding a damaged record raises: a bad byte in a chunk's zstd data fails the
+# decompression (ZstdError), or the CRC after it (McapError); lz4 raises RuntimeError.
+_DAMAGED = (McapError, ZstdError, RuntimeError, struct.error, ValueError, UnicodeDecodeError)
 
 
 @dataclass(slots=True)
@@ -86,6 +93,7 @@ def records(state: ScanState) -> Iterator[McapRecord]:
         pos = len(MAGIC)
         state.good_bytes = pos
         in_summary = False
+        crc = zlib.crc32(MAGIC)  # of the data section, to check against DataEnd's
         while True:
             head = f.read(_HEAD.size)
             if not head:
@@ -108,7 +116,7 @@ def records(state: ScanState) -> Iterator[McapRecord]:
                 )
                 return
             body = f.read(length)
-            pos += _HEAD.size + length
+            start, pos = pos, pos + _HEAD.size + length
             if opcode == Opcode.FOOTER:
                 Footer.read(ReadDataStream(BytesIO(body)))
                 state.good_bytes = pos
@@ -116,17 +124,81 @@ def records(state: ScanState) -> Iterator[McapRecord]:
                 if not state.finished:
                     state.problems.append("corrupt: the footer is not followed by the MCAP magic")
                 return
-            if opcode == Opcode.DATA_END:
+            if opcode == Opcode.DATA_END and not in_summary:
                 in_summary = True
+                # Records without a CRC of their own (metadata, a status) are covered here.
+                written = struct.unpack_from("<I", body)[0] if len(body) >= 4 else 0
+                if written and written != crc:
+                    state.problems.append(
+                        "corrupt: the data section fails its CRC (a byte changed after writing)"
+                    )
             if in_summary:
                 state.good_bytes = pos
                 continue
+            crc = zlib.crc32(body, zlib.crc32(head, crc))
             try:
                 yield from _decode(opcode, body)
-            except (McapError, struct.error, ValueError, UnicodeDecodeError) as exc:
+            except _DAMAGED as exc:
                 # Complete in length but not decodable: an error at write time or on disk.
-                state.problems.append(f"corrupt: the {name} record at byte {pos} ({exc})")
+                state.problems.append(f"corrupt: the {name} record at byte {start} ({exc})")
             state.good_bytes = pos
+
+
+@dataclass(slots=True)
+class Summary:
+    """What a finished file's summary section says about its channels."""
+
+    schemas: list[Schema]
+    channels: list[Channel]
+    message_counts: dict[int, int] | None  # channel id -> messages, from the statistics
+
+
+def read_summary(path: Path) -> Summary | None:
+    """Return the schemas, channels and message counts of a finished file's summary section.
+
+    A finished file whose data section is damaged still has these: a chunk lost to a bad
+    byte then takes only its own messages with it, not the channels it registered, and the
+    counts tell how many messages are missing. None for a file without a sound summary
+    (unfinished, written without one, or failing its CRC).
+    """
+    tail_len = _HEAD.size + _FOOTER.size + len(MAGIC)
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size < len(MAGIC) + tail_len:
+                return None
+            f.seek(size - tail_len)
+            tail = f.read(tail_len)
+            opcode, length = _HEAD.unpack_from(tail)
+            start, _, crc = _FOOTER.unpack_from(tail, _HEAD.size)
+            end = size - tail_len
+            ok = tail.endswith(MAGIC) and opcode == Opcode.FOOTER and length == _FOOTER.size
+            if not ok or not len(MAGIC) < start <= end:
+                return None
+            f.seek(start)
+            data = f.read(end - start)
+    except OSError:
+        return None
+    # The CRC covers the summary and the footer up to the CRC field itself.
+    if crc and zlib.crc32(tail[: tail_len - len(MAGIC) - 4], zlib.crc32(data)) != crc:
+        return None
+    out = Summary([], [], None)
+    pos = 0
+    try:
+        while pos < len(data):
+            opcode, length = _HEAD.unpack_from(data, pos)
+            body = data[pos + _HEAD.size : pos + _HEAD.size + length]
+            pos += _HEAD.size + length
+            stream = ReadDataStream(BytesIO(body))
+            if opcode == Opcode.SCHEMA:
+                out.schemas.append(Schema.read(stream))
+            elif opcode == Opcode.CHANNEL:
+                out.channels.append(Channel.read(stream))
+            elif opcode == Opcode.STATISTICS:
+                out.message_counts = dict(Statistics.read(stream).channel_message_counts)
+    except _DAMAGED:
+        return None
+    return out
 
 
 def _decode(opcode: int, body: bytes) -> Iterator[McapRecord]:

@@ -84,7 +84,12 @@ class SignalBlock:
     @property
     def topic(self) -> str:
         """MCAP topic of this channel."""
-        return ("/plant/" if self.plant else "/signals/") + self.channel
+        return signal_topic(self.channel, self.plant)
+
+
+def signal_topic(channel: str, plant: bool = False) -> str:
+    """Return the MCAP topic of a channel: ``/signals/<channel>``, or ``/plant/<channel>``."""
+    return ("/plant/" if plant else "/signals/") + channel
 
 
 class EventKind(StrEnum):
@@ -96,7 +101,7 @@ class EventKind(StrEnum):
     warning = "warning"  # a limit's warning level crossed (name: limit, number: measured value)
     alarm = "alarm"
     trip = "trip"  # a trip level crossed: the run goes to the safe state
-    operator = "operator"  # an operator action (name: action, e.g. "ctrl-c", "pause")
+    operator = "operator"  # an operator action (name: action, e.g. "ctrl-c", "sigterm")
     fault = "fault"  # a device reported a fault
     info = "info"  # anything else worth a line in the log
 
@@ -214,7 +219,9 @@ class Metadata:
     File fields hold the path as given; the file's content goes in as an attachment
     (``Recorder.attach``). ``model_parameters`` is text (JSON or TOML) so it stays readable
     with the plain ``mcap`` tool. ``start_time_ns`` is wall-clock Unix time; ``t0_ns`` the
-    bench-clock time the run started.
+    bench-clock time the run started. ``channels`` maps the topic of every channel the run
+    will record to its unit: the recorder declares them at the start, and the reader lists
+    a channel that is absent or empty under problems.
     """
 
     software_version: str = ""
@@ -228,6 +235,7 @@ class Metadata:
     host: str = ""
     start_time_ns: int = 0
     t0_ns: int = 0
+    channels: Mapping[str, str] = field(default_factory=dict)
     extra: Mapping[str, str] = field(default_factory=dict)
 
     @classmethod
@@ -249,6 +257,8 @@ class Metadata:
             v = getattr(self, f.name)
             if f.name == "extra":
                 rec.update({f"extra.{k}": str(x) for k, x in v.items()})
+            elif f.name == "channels":
+                rec[f.name] = json.dumps(dict(v))
             else:
                 rec[f.name] = "" if v is None else str(v)
         return rec
@@ -269,11 +279,19 @@ class Metadata:
                 kw[k] = int(kw[k] or 0)
         if "seed" in kw:
             kw["seed"] = int(kw["seed"]) if kw["seed"] else None
+        if "channels" in kw:
+            channels = json.loads(kw["channels"] or "{}")
+            if not isinstance(channels, dict) or not all(
+                isinstance(v, str) for v in channels.values()
+            ):
+                raise ValueError("channels: not a JSON object of topic to unit")
+            kw["channels"] = channels
         return cls(**kw, extra=extra)
 
     def to_json(self) -> dict[str, Any]:
         """Return the fields as a JSON-able dict."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["channels"] = dict(self.channels)
         d["extra"] = dict(self.extra)
         return d
 

@@ -81,6 +81,11 @@ class Recorder:
             raise ValueError(
                 f"Recorder block_s={block_s}: must be in (0, flush_interval_s={flush_interval_s}] s"
             )
+        for topic in metadata.channels:
+            try:
+                codec.split_signal_topic(topic)
+            except ValueError as exc:
+                raise ValueError(f"Recorder metadata.channels: {exc}") from None
         self.path = Path(path)
         self.metadata = metadata
         self._block_ns = round(block_s * 1e9)
@@ -109,6 +114,7 @@ class Recorder:
             self._file,
             chunk_size=self._chunk_size,
             compression=CompressionType.ZSTD,
+            enable_data_crcs=True,  # the reader checks the records without a CRC of their own
         )
         w.start(profile="", library=f"{codec.LIBRARY} {self.metadata.software_version}".strip())
         data = schema.schema_data()
@@ -130,10 +136,17 @@ class Recorder:
         self._sync()
         self._thread = threading.Thread(target=self._run, name="harpoon-recorder", daemon=True)
         self._thread.start()
+        for topic, unit in self.metadata.channels.items():
+            channel, plant = codec.split_signal_topic(topic)
+            self.declare(channel, unit, plant=plant)
         return self
 
     def declare(self, channel: str, unit: str, *, plant: bool = False) -> None:
-        """Announce a channel before its first samples, so a run without them shows it empty."""
+        """Announce a channel before its first samples, so a run without them shows it empty.
+
+        The channels in ``metadata.channels`` are declared by ``start``; the reader also
+        reports those missing from the file altogether.
+        """
         self.put(SignalBlock(channel, unit, np.empty(0, np.int64), np.empty(0), plant))
 
     def put(self, sample: Sample) -> None:

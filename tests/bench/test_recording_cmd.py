@@ -4,17 +4,30 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
 from typer.testing import CliRunner
 
 from bench.cli import app
 from recordings import RunState, read
-from tests.recordings.helpers import write_run
+from recordings.samples import path as sample
+from tests.recordings.helpers import rewrite, write_run
 
 runner = CliRunner()
+READERS = ["info", "replay", "view", "export"]  # the commands that show a recording
+
+
+def _args(command: str, path: Path, tmp_path: Path) -> list[str]:
+    if command == "view":
+        return [command, str(path), "--save", str(tmp_path / "out.rrd")]
+    if command == "export":
+        return [command, str(path), str(tmp_path / "out")]
+    return [command, str(path)]
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +66,10 @@ def test_replay_and_info_print_tables(run: Path) -> None:
 
 def test_an_unfinished_file_is_shown_as_such_and_recovered(cut: Path, tmp_path: Path) -> None:
     res = runner.invoke(app, ["info", str(cut), "--json"])
-    assert res.exit_code == 0, res.output
+    assert res.exit_code == 2, res.output  # a partial result
     data = json.loads(res.stdout)
     assert data["finished"] is False and data["status"] == "unfinished"
+    assert data["partial"] is True
     assert "not finished" in res.stderr
     out = tmp_path / "fixed.mcap"
     res = runner.invoke(app, ["recover", str(cut), "-o", str(out)])
@@ -88,6 +102,189 @@ def test_bad_input_exits_2_with_a_message(
     assert not (tmp_path / "bad.rrd").exists()  # no half-written output left behind
 
 
+@pytest.fixture(scope="module")
+def chunked(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A shipped sample rewritten in chunks of 256 kB (a fast simulated run makes few)."""
+    out = tmp_path_factory.mktemp("chunked") / "whole.mcap"
+    return rewrite(sample("tripped.mcap"), out, chunk_size=256 * 1024)
+
+
+@pytest.mark.parametrize("command", READERS)
+def test_a_truncated_file_is_a_labelled_partial_result_with_exit_2(
+    chunked: Path, tmp_path: Path, command: str
+) -> None:
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(chunked.read_bytes()[: chunked.stat().st_size * 6 // 10])
+    res = runner.invoke(app, _args(command, cut, tmp_path))
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    assert "not finished" in res.stderr
+    assert f"partial result: {cut} is unfinished" in res.stderr
+    assert "problem: unfinished" in res.output
+    if command in ("info", "replay"):
+        assert "file UNFINISHED; PARTIAL" in res.stdout
+    # what it holds is shown all the same
+    n = len(read(cut).signals["torque_nm"])
+    assert 0 < n < len(read(chunked).signals["torque_nm"])
+    if command == "replay":
+        assert f"/signals/torque_nm {n}" in res.stdout
+    elif command == "view":
+        assert (tmp_path / "out.rrd").exists() and "PARTIAL" in res.stderr
+    elif command == "export":
+        with open(tmp_path / "out" / "torque_nm.csv") as f:
+            assert sum(1 for _ in f) == n + 1
+    # recover is the way out: a finished copy, exit 0, and it reads whole
+    fixed = tmp_path / "fixed.mcap"
+    res = runner.invoke(app, ["recover", str(cut), "-o", str(fixed)])
+    assert res.exit_code == 0, res.output
+    assert runner.invoke(app, ["replay", str(fixed)]).exit_code == 0
+
+
+@pytest.mark.parametrize("command", [*READERS, "recover"])
+def test_a_file_cut_inside_its_header_is_reported_as_truncated(
+    run: Path, tmp_path: Path, command: str
+) -> None:
+    tiny = tmp_path / "tiny.mcap"
+    tiny.write_bytes(run.read_bytes()[:30])
+    res = runner.invoke(app, _args(command, tiny, tmp_path))
+    assert res.exit_code == 2, res.output
+    assert "truncated" in res.stderr and "not a harpoon-bench recording" not in res.stderr
+    assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("command", [*READERS, "recover"])
+def test_an_mcap_file_of_another_schema_exits_2(tmp_path: Path, command: str) -> None:
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start(library="someone-else")
+        sid = w.register_schema("Pose", "jsonschema", b"{}")
+        cid = w.register_channel("/pose", "json", sid)
+        w.add_message(cid, 1, json.dumps({"x": 1}).encode(), 1)
+        w.finish()
+    res = runner.invoke(app, _args(command, other, tmp_path))
+    assert res.exit_code == 2, res.output
+    assert "an MCAP file, but not a harpoon-bench recording" in res.stderr
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "out.rrd").exists() and not (tmp_path / "out").exists()
+
+
+@pytest.fixture(scope="module")
+def no_torque(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A shipped sample with its torque channels taken out (Channel records and messages)."""
+    out = tmp_path_factory.mktemp("missing") / "no-torque.mcap"
+    drop = {"/signals/torque_nm", "/signals/torque_v"}
+    return rewrite(sample("engagements-500rpm.mcap"), out, drop=drop)
+
+
+@pytest.mark.parametrize("command", READERS)
+def test_a_missing_channel_is_a_labelled_partial_result_with_exit_2(
+    no_torque: Path, tmp_path: Path, command: str
+) -> None:
+    res = runner.invoke(app, _args(command, no_torque, tmp_path))
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    for topic in ("/signals/torque_nm", "/signals/torque_v"):
+        line = f"problem: channel {topic}: in the run's channel list, but not in the file"
+        assert res.output.count(line) == 1, res.output
+    assert f"partial result: {no_torque} has 2 problems" in res.stderr
+    if command in ("info", "replay"):
+        assert "PARTIAL (2 problems" in res.stdout
+
+
+def test_json_of_a_recording_with_a_missing_channel_says_partial(no_torque: Path) -> None:
+    res = runner.invoke(app, ["replay", str(no_torque), "--json"])
+    assert res.exit_code == 2, res.output
+    data = json.loads(res.stdout)
+    assert data["partial"] is True and data["finished"] is True
+    assert "/signals/torque_nm" not in data["channels"]
+    assert len(data["problems"]) == 2
+
+
+@pytest.fixture(scope="module")
+def damaged(chunked: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """The chunked sample with one byte of its first chunk flipped.
+
+    The first chunk holds every Schema and Channel record (as the recorder's declared
+    channels do): without the summary's copies the other chunks' messages could not be
+    read. Returns the file and, per topic, the messages outside the first chunk.
+    """
+    with open(chunked, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and len(summary.chunk_indexes) >= 3
+        first = summary.chunk_indexes[0]
+        rest: dict[str, int] = {}
+        for _, ch, m in reader.iter_messages(log_time_order=False):
+            if m.log_time > first.message_end_time:
+                rest[ch.topic] = rest.get(ch.topic, 0) + 1
+    data = bytearray(chunked.read_bytes())
+    data[first.chunk_start_offset + first.chunk_length // 2] ^= 0x10
+    out = tmp_path_factory.mktemp("damaged") / "damaged.mcap"
+    out.write_bytes(data)
+    return out, rest
+
+
+def test_a_damaged_chunk_loses_only_its_own_messages(damaged: tuple[Path, dict]) -> None:
+    path, rest = damaged
+    rec = read(path)
+    assert rec.finished and rec.partial
+    assert rec.status.state is RunState.tripped  # the status record is outside the chunk
+    assert len(rec.problems) == len(set(rec.problems)) <= 4, rec.problems
+    assert rec.problems[0].startswith("corrupt: the CHUNK record")
+    assert not any("unknown channel" in p for p in rec.problems)
+    assert any("messages lost" in p and "/signals/torque_nm" in p for p in rec.problems)
+    # every message outside the damaged chunk is read
+    assert {c.topic for c in rec.channels()} == {t for t in rest if t.startswith("/s")} | {
+        t for t in rest if t.startswith("/plant/")
+    }
+    assert rec.message_count == sum(rest.values())
+    assert all(len(c) > 0 for c in rec.channels())
+
+
+def test_without_a_sound_summary_each_lost_channel_is_one_counted_line(
+    damaged: tuple[Path, dict], tmp_path: Path
+) -> None:
+    path, rest = damaged
+    data = bytearray(path.read_bytes())
+    data[-(8 + 29 + 10)] ^= 0x01  # in the summary section, before the footer: its CRC fails
+    both = tmp_path / "both.mcap"
+    both.write_bytes(data)
+    rec = read(both)
+    assert rec.signals == {} and rec.plant == {}  # nothing says what the channels were
+    lines = [p for p in rec.problems if "on unknown channel" in p]
+    assert len(lines) == len(rest) == len(set(lines))  # one line per channel, not per message
+    counts = [int(re.match(r"(\d+) messages? on unknown channel \d+ skipped", p)[1]) for p in lines]
+    assert sum(counts) == sum(rest.values())
+
+
+def test_replay_and_view_of_a_damaged_file_show_what_is_left_and_exit_2(
+    damaged: tuple[Path, dict], tmp_path: Path
+) -> None:
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    path, _ = damaged
+    rec = read(path)
+    n = len(rec.signals["torque_nm"])
+    res = runner.invoke(app, ["replay", str(path)])
+    assert res.exit_code == 2, res.output
+    assert "file finished; PARTIAL" in res.stdout
+    assert f"/signals/torque_nm {n}" in res.stdout
+    assert res.stderr.count("problem: corrupt: the CHUNK record") == 1
+    assert "unknown channel" not in res.output
+    out = tmp_path / "damaged.rrd"
+    res = runner.invoke(app, ["view", str(path), "--save", str(out)])
+    assert res.exit_code == 2, res.output
+    assert "PARTIAL" in res.stderr and "problem: corrupt" in res.stderr
+    rows = sum(
+        c.num_rows
+        for c in RrdReader(out).stream()
+        if c.entity_path == "/torques/torque_nm" and not c.is_static
+    )
+    assert rows == n > 0
+
+
 def test_recover_of_a_finished_file_exits_2(run: Path) -> None:
     res = runner.invoke(app, ["recover", str(run)])
     assert res.exit_code == 2 and "nothing to recover" in res.stderr
@@ -95,10 +292,27 @@ def test_recover_of_a_finished_file_exits_2(run: Path) -> None:
 
 def test_view_save_writes_an_rrd_without_a_viewer(run: Path, tmp_path: Path) -> None:
     pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from recordings.rerun_export import entity_path
+
     out = tmp_path / "run.rrd"
     res = runner.invoke(app, ["view", str(run), "--save", str(out)])
     assert res.exit_code == 0, res.output
-    assert out.stat().st_size > 1000
+    rec = read(run)
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(out).stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    # every sample of every channel, every event, the result, under the blueprint's groups
+    assert {entity_path(c): rows.get(entity_path(c)) for c in rec.channels()} == {
+        "/torques/torque_nm": 6000,
+        "/speeds/motor_speed_rpm": 600,
+        "/travel/plant/sleeve_travel_mm": 600,
+    }
+    assert rows["/log"] == len(rec.events) and rows["/states/stage"] == 6
+    assert rows["/results/values/torque_peak_nm"] == 1
+    assert f"({sum(rows.values()) + 1} rows in " in res.stderr  # + the static results table
     res = runner.invoke(app, ["view", str(run), "--save", str(tmp_path / "run.png")])
     assert res.exit_code == 2 and ".rrd" in res.stderr
 
@@ -121,3 +335,34 @@ def test_export_csv_keeps_every_value(run: Path, tmp_path: Path) -> None:
     assert values.tobytes() == read(run).signals["torque_nm"].values.tobytes()
     assert (tmp_path / "csv" / "plant.sleeve_travel_mm.csv").exists()
     assert (tmp_path / "csv" / "results.csv").exists()
+
+
+def test_export_parquet_has_the_readers_columns(run: Path, tmp_path: Path) -> None:
+    pq = pytest.importorskip("pyarrow.parquet")
+    res = runner.invoke(app, ["export", str(run), str(tmp_path / "pq"), "--format", "parquet"])
+    assert res.exit_code == 0, res.output
+    rec = read(run)
+    for c in rec.channels():
+        name = ("plant." if c.plant else "") + c.channel
+        table = pq.read_table(tmp_path / "pq" / f"{name}.parquet")
+        assert table.column_names == ["t_ns", f"{c.channel} [{c.unit}]"]
+        assert np.array_equal(table.column("t_ns").to_numpy(), c.t_ns)
+        got = table.column(1).to_numpy()
+        assert got.dtype == np.float64 and got.tobytes() == c.values.tobytes()
+    events = pq.read_table(tmp_path / "pq" / "events.parquet").to_pylist()
+    assert [(e["t_ns"], e["kind"], e["name"], e["value"]) for e in events] == [
+        (e.t_ns, e.kind.value, e.name, e.value) for e in rec.events
+    ]
+    results = pq.read_table(tmp_path / "pq" / "results.parquet").to_pylist()
+    r = rec.results[0]
+    assert results == [
+        {
+            "engagement": r.engagement,
+            "t_ns": r.t_ns,
+            "engaging_time_s [s]": r.values["engaging_time_s"],
+            "speed_rpm [rpm]": r.values["speed_rpm"],
+            "torque_peak_nm [Nm]": r.values["torque_peak_nm"],
+            "passed": False,
+            "reason": r.reason,
+        }
+    ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,16 @@ def test_the_replayed_torque_is_the_recorded_one() -> None:
 
 
 def test_cli_replay_redetect(tmp_path: Path) -> None:
-    res = runner.invoke(app, ["replay", str(path("engagements-500rpm.mcap")), "--redetect"])
+    sample = path("engagements-500rpm.mcap")
+    res = runner.invoke(app, ["replay", str(sample), "--redetect"])
     assert res.exit_code == 0, res.output
     assert "re-run on the replayed devices" in res.stdout
+    cell = r"\s*([^│]+?)\s*│"
+    table = [m.groups() for m in re.finditer("│" + cell * 5, res.stdout)]
+    # one row per recorded engagement, recorded figures beside the same figures again
+    want = []
+    for r in read(sample).results:
+        peak = f"{r.values['torque_peak_nm']:.3f} Nm"
+        t_eng = f"{r.values['engaging_time_s'] * 1e3:.0f} ms"
+        want.append((str(int(r.values["condition"])), peak, peak, t_eng, t_eng))
+    assert table == want

@@ -26,7 +26,7 @@ from bench.sequencer import (
     EXIT_TRIPPED,
     Sequencer,
 )
-from recordings import RunState, read
+from recordings import EventKind, RunState, read
 
 SAFE_WITHIN_NS = 100_000_000  # the issue's target: 100 ms of bench time
 
@@ -85,9 +85,16 @@ def _check_safe(
     assert done and done[-1].value == "motor disabled"
 
 
+def _operator_events(res: RunResult) -> list[tuple[str, str, int]]:
+    """(action, state asked for, bench time) of each operator event in the recording."""
+    rec = read(res.recording)  # type: ignore[arg-type]
+    return [(e.name, e.value, e.t_ns) for e in rec.events if e.kind is EventKind.operator]
+
+
 def test_done(tmp_path: Path) -> None:
     res = _run(tmp_path)
     _check_safe(res, RunState.completed, "", EXIT_OK)
+    assert _operator_events(res) == []
     assert [int(r.values["condition"]) for r in res.outcome.rows] == [0, 1]
     assert all(r.passed for r in res.outcome.rows)
 
@@ -110,6 +117,10 @@ def test_ctrl_c_once_finishes_the_engagement_then_stops(tmp_path: Path) -> None:
     _check_safe(res, RunState.aborted, "Ctrl-C (stopped after the current engagement)",
                 EXIT_ABORTED)  # fmt: skip
     assert [int(r.values["condition"]) for r in res.outcome.rows] == [0]  # finished, not 1
+    # recorded when the operator pressed (the tick after), not when the run stopped
+    [(action, state, t_ns)] = _operator_events(res)
+    assert (action, state) == ("ctrl-c", "aborted")
+    assert 1_500_000_000 <= t_ns <= 1_502_000_000
 
 
 def test_ctrl_c_twice_stops_at_once(tmp_path: Path) -> None:
@@ -120,6 +131,7 @@ def test_ctrl_c_twice_stops_at_once(tmp_path: Path) -> None:
     res = _run(tmp_path, _at(1.5, twice), install_signals=True)
     _check_safe(res, RunState.aborted, "Ctrl-C twice", EXIT_ABORTED)
     assert res.outcome.rows == []
+    assert [e[:2] for e in _operator_events(res)] == [("ctrl-c twice", "aborted")]
 
 
 def test_sigterm_stops_at_once(tmp_path: Path) -> None:
@@ -127,6 +139,8 @@ def test_sigterm_stops_at_once(tmp_path: Path) -> None:
                install_signals=True)  # fmt: skip
     _check_safe(res, RunState.aborted, "SIGTERM", EXIT_ABORTED)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
+    [(action, state, t_ns)] = _operator_events(res)
+    assert (action, state) == ("sigterm", "aborted") and t_ns <= 1_502_000_000
 
 
 def test_exception(tmp_path: Path) -> None:

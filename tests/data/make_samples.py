@@ -9,10 +9,16 @@ Three short runs on the simulated rig, so that `info`, `view`, `replay`, `export
   differ from the model's defaults (rig.k_rg 1240, rig.c_coupling_in 0.7), for
   `compare --fit rig.k_rg,rig.c_coupling_in`;
 - tripped.mcap: a run that trips on a low shaft-torque limit and ends in the safe state.
+
+The runs are made in a scratch folder, with the files named relative to it, so the
+recordings' metadata names the shipped rig (``<shipped rig sim>``) and the sequence by its
+file name (``engagements-500rpm.toml``), not a temporary path; the files themselves are
+attached to each recording.
 """
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from pathlib import Path
 
@@ -40,15 +46,17 @@ def make(name: str, extra: str = "", params: str | None = None) -> Path:
     out = OUT / f"{name}.mcap"
     for p in (out, out.with_suffix(".csv")):
         p.unlink(missing_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        d = Path(tmp)
-        (d / "seq.toml").write_text(SEQ.format(name=name, extra=extra), encoding="utf-8")
-        text, _ = rigs.resolve("sim")
+    with tempfile.TemporaryDirectory() as tmp, contextlib.chdir(tmp):
+        seq = Path(f"{name}.toml")
+        seq.write_text(SEQ.format(name=name, extra=extra), encoding="utf-8")
+        rig: str | Path = "sim"
         if params is not None:
-            (d / "hidden.toml").write_text(params, encoding="utf-8")
-            text = text.replace("[plant]\n", '[plant]\nparams = "hidden.toml"\n')
-        (d / "rig.toml").write_text(text, encoding="utf-8")
-        res = run_sequence(d / "seq.toml", d / "rig.toml", out=out)
+            Path(f"{name}.params.toml").write_text(params, encoding="utf-8")
+            text, _ = rigs.resolve("sim")
+            text = text.replace("[plant]\n", f'[plant]\nparams = "{name}.params.toml"\n')
+            rig = Path(f"sim-{name}.toml")
+            rig.write_text(text, encoding="utf-8")
+        res = run_sequence(seq, rig, out=out)
     print(f"{out}: {res.outcome.status.state.value}, {len(res.outcome.rows)} rows")
     return out
 

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
 
 from recordings import (
     Event,
@@ -20,6 +22,14 @@ from recordings import (
 )
 
 TICK_NS = 1_000_000  # 1 kHz bench loop
+
+
+def short_sequence(cool_down_s: float = 0.05) -> str:
+    """Return a sequence file of one engagement at 500 rpm, 35 rpm apart (about 1 s)."""
+    return (
+        '[sequence]\nname = "short"\n[steps]\nstable_settle_s = 0.1\nhold_s = 0.1\n'
+        f"cool_down_s = {cool_down_s}\n[[sweep]]\nmotor_rpm = [500.0]\ndspeed_rpm = [35.0]\n"
+    )
 
 
 def stream(seconds: float = 0.6, seed: int = 0) -> list[Sample]:
@@ -97,3 +107,34 @@ def expected_channels(samples: Sequence[Sample]) -> dict[str, SignalBlock]:
         )
         for topic, bs in parts.items()
     }
+
+
+def rewrite(src: Path, dst: Path, *, drop: Collection[str] = (), chunk_size: int = 1 << 20) -> Path:
+    """Copy a finished recording without the topics in ``drop``, in chunks of chunk_size.
+
+    Schemas and channels are registered first, so they sit in the first chunk, as the
+    recorder's declared channels do.
+    """
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w.start(library=reader.get_header().library)
+        schemas = {
+            i: w.register_schema(s.name, s.encoding, s.data) for i, s in summary.schemas.items()
+        }
+        channels = {
+            i: w.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], c.metadata)
+            for i, c in sorted(summary.channels.items())
+            if c.topic not in drop
+        }
+        for md in reader.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for _, ch, m in reader.iter_messages(log_time_order=False):
+            if ch.id in channels:
+                w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    return dst

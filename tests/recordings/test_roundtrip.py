@@ -17,10 +17,17 @@ from recordings import (
     ResultRow,
     RunState,
     RunStatus,
+    Sample,
     SignalBlock,
     read,
 )
-from tests.recordings.helpers import expected_channels, stream, write_run
+from tests.recordings.helpers import (
+    expected_channels,
+    rewrite,
+    short_sequence,
+    stream,
+    write_run,
+)
 
 
 def test_every_channel_event_and_result_comes_back_bit_for_bit(tmp_path: Path) -> None:
@@ -50,6 +57,42 @@ def test_every_channel_event_and_result_comes_back_bit_for_bit(tmp_path: Path) -
     assert rec.results == [s for s in samples if isinstance(s, ResultRow)]
     assert rec.results[0].passed is False
     assert rec.results[0].units["torque_peak_nm"] == "Nm"
+
+
+def test_a_simulated_run_comes_back_bit_for_bit(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Tee the bench's own stream as the recorder is handed it, then read the file back.
+    from bench.run import run_sequence
+
+    sent: list[Sample] = []
+    put = Recorder.put
+
+    def tee(self: Recorder, s: Sample) -> None:
+        if isinstance(s, SignalBlock):  # a copy: what the bench produced, whatever happens
+            sent.append(SignalBlock(s.channel, s.unit, s.t_ns.copy(), s.values.copy(), s.plant))
+        else:
+            sent.append(s)
+        put(self, s)
+
+    monkeypatch.setattr(Recorder, "put", tee)
+    monkeypatch.setattr(Recorder, "__call__", tee)
+    seq = tmp_path / "seq.toml"
+    seq.write_text(short_sequence(), encoding="utf-8")
+    res = run_sequence(seq, "sim", out=tmp_path / "run.mcap")
+    assert res.recording is not None
+    rec = read(res.recording)
+    assert rec.finished and rec.status.state is RunState.completed and rec.problems == []
+    want = expected_channels(sent)
+    assert set(want) == set(rec.metadata.channels)  # the run declared what it sent
+    assert len(want) == 15 and all(len(c) > 1000 for c in want.values())
+    got = {c.topic: c for c in rec.channels()}
+    assert set(got) == set(want)
+    for topic, block in want.items():
+        assert got[topic] == block, topic  # bit for bit (SignalBlock equality compares bytes)
+    assert rec.events == [s for s in sent if isinstance(s, Event)]
+    assert rec.results == [s for s in sent if isinstance(s, ResultRow)] == res.outcome.rows
+    assert len(rec.results) == 1
 
 
 def test_metadata_attachments_and_status_history(tmp_path: Path) -> None:
@@ -112,6 +155,41 @@ def test_a_declared_channel_without_samples_is_listed_empty(tmp_path: Path) -> N
     assert len(got.signals["valve_state"]) == 0
     assert got.signals["valve_state"].unit == "1"
     assert any("valve_state" in p for p in got.problems)
+
+
+def test_the_run_records_channels_are_declared_and_each_one_checked(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    channels = {"/signals/torque_nm": "Nm", "/signals/valve_state": "1", "/plant/stage": "-"}
+    with Recorder(path, Metadata(channels=channels)) as rec:
+        rec(SignalBlock("torque_nm", "Nm", np.array([5]), np.array([1.0])))
+    got = read(path)
+    assert got.metadata.channels == channels
+    assert {c.topic: (c.unit, len(c)) for c in got.channels()} == {
+        "/signals/torque_nm": ("Nm", 1),
+        "/signals/valve_state": ("1", 0),  # declared at the start, so present and empty
+        "/plant/stage": ("-", 0),
+    }
+    assert got.problems == [
+        "channel /signals/valve_state: no samples",
+        "channel /plant/stage: no samples",
+    ]
+    assert got.partial
+    with pytest.raises(ValueError, match=r"metadata\.channels"):
+        Recorder(tmp_path / "x.mcap", Metadata(channels={"torque_nm": "Nm"}))
+
+
+def test_a_channel_of_the_run_record_missing_from_the_file_is_a_problem(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    channels = {"/signals/torque_nm": "Nm", "/signals/torque_v": "V"}
+    with Recorder(path, Metadata(channels=channels)) as rec:
+        rec(SignalBlock("torque_nm", "Nm", np.array([5]), np.array([1.0])))
+        rec(SignalBlock("torque_v", "V", np.array([5]), np.array([2.0])))
+    assert read(path).problems == []
+    got = read(rewrite(path, tmp_path / "cut.mcap", drop={"/signals/torque_v"}))
+    assert got.problems == [
+        "channel /signals/torque_v: in the run's channel list, but not in the file"
+    ]
+    assert got.partial and "torque_v" not in got.signals
 
 
 def test_a_unit_change_mid_run_fails_loudly(tmp_path: Path) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from recordings import RunState, read
 from recordings.samples import path
+from tests.recordings.helpers import short_sequence
 
 
 def test_the_samples_read_with_their_status() -> None:
@@ -18,6 +19,19 @@ def test_the_samples_read_with_their_status() -> None:
     assert {"rig.toml", "sequence.toml"} <= set(ok.attachments)
 
 
+def test_the_samples_are_whole_and_name_their_rig_and_sequence() -> None:
+    for name, rig in [
+        ("engagements-500rpm", "<shipped rig sim>"),
+        ("hidden-parameters", "sim-hidden-parameters.toml"),
+        ("tripped", "<shipped rig sim>"),
+    ]:
+        rec = read(path(f"{name}.mcap"))
+        assert not rec.partial, rec.problems
+        m = rec.metadata
+        assert (m.rig_file, m.sequence_file) == (rig, f"{name}.toml")  # no scratch path
+        assert set(m.channels) == {c.topic for c in rec.channels()} and len(m.channels) == 15
+
+
 def test_a_live_view_of_a_run_holds_its_signals_events_and_results(tmp_path) -> None:  # type: ignore[no-untyped-def]
     # The live listener, with an .rrd file as the sink instead of a spawned viewer.
     from rerun.chunk import RrdReader
@@ -25,11 +39,7 @@ def test_a_live_view_of_a_run_holds_its_signals_events_and_results(tmp_path) -> 
     from bench.run import run_sequence
 
     seq = tmp_path / "s.toml"
-    seq.write_text(
-        '[sequence]\nname = "v"\n[steps]\nstable_settle_s = 0.1\nhold_s = 0.1\n'
-        "cool_down_s = 0.05\n[[sweep]]\nmotor_rpm = [500.0]\ndspeed_rpm = [35.0]\n",
-        encoding="utf-8",
-    )
+    seq.write_text(short_sequence(), encoding="utf-8")
     rrd = tmp_path / "live.rrd"
     res = run_sequence(seq, "sim", record=False, view=rrd)
     assert res.outcome.status.state is RunState.completed

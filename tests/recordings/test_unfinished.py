@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from recordings import RecordingError, RunState, read, recover
@@ -87,6 +88,54 @@ def test_recover_refuses_a_finished_file_and_an_existing_output(
         recover(cut, cut)
 
 
+def test_a_changed_byte_outside_the_chunks_fails_the_data_sections_crc(
+    finished: tuple[Path, dict], tmp_path: Path
+) -> None:
+    # The reader checks no attachment's or metadata record's CRC: the data section's covers it.
+    data = finished[0].read_bytes()
+    at = data.index(b"backend = 'sim'")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data[:at] + b"backend = 'sin'" + data[at + 15 :])
+    rec = read(bad)
+    assert rec.attachments["rig.toml"].data == b"[motor]\nbackend = 'sin'\n"
+    assert rec.problems == [
+        "corrupt: the data section fails its CRC (a byte changed after writing)"
+    ]
+    assert rec.partial
+    assert read(finished[0]).problems == []
+
+
+def test_a_chunk_that_fails_decompression_is_a_problem_not_a_crash(
+    finished: tuple[Path, dict], tmp_path: Path
+) -> None:
+    # A bad byte in the zstd frame fails the decompression before the chunk's CRC is seen.
+    with open(finished[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    first = summary.chunk_indexes[0]
+    data = bytearray(finished[0].read_bytes())
+    records_at = first.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + (4 + 4) + 8  # "zstd"
+    assert data[records_at : records_at + 4] == b"\x28\xb5\x2f\xfd"  # the zstd magic
+    data[records_at] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data)
+    rec = read(bad)
+    assert rec.partial and rec.finished
+    assert rec.problems[0].startswith("corrupt: the CHUNK record at byte "), rec.problems
+
+
+def test_a_file_cut_inside_its_header_is_truncated_not_foreign(
+    finished: tuple[Path, dict], tmp_path: Path
+) -> None:
+    cut = tmp_path / "cut.mcap"
+    for n in (9, 30):
+        cut.write_bytes(finished[0].read_bytes()[:n])
+        with pytest.raises(RecordingError, match=f"truncated: the file ends after {n} bytes"):
+            read(cut)
+        with pytest.raises(RecordingError, match="truncated"):
+            recover(cut, tmp_path / "out.mcap")
+
+
 def test_bad_files_raise_a_clear_error(tmp_path: Path) -> None:
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
@@ -126,21 +175,22 @@ def test_a_foreign_topic_in_a_recording_is_skipped_and_said(tmp_path: Path) -> N
 
 
 def test_sigkill_loses_at_most_about_a_second_and_recover_marks_crashed(tmp_path: Path) -> None:
+    # A simulated run, paced to the wall clock, recorded by the bench as any run is.
     path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "tests.recordings.crash_writer", str(path), "60"],
+        [sys.executable, "-m", "tests.recordings.crash_run", str(path)],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         text=True,
     )
     assert proc.stdout is not None
-    last_put = 0
+    last_t = 0
     try:
-        first = proc.stdout.readline()  # the writer is up and recording
-        assert first.startswith("put"), first
+        first = proc.stdout.readline()  # the run is under way
+        assert first.startswith("t "), first
         deadline = time.monotonic() + 2.5
         while time.monotonic() < deadline:
-            last_put = int(proc.stdout.readline().split()[1])
+            last_t = int(proc.stdout.readline().split()[1])
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -149,12 +199,20 @@ def test_sigkill_loses_at_most_about_a_second_and_recover_marks_crashed(tmp_path
     rec = read(path)
     assert not rec.finished
     assert rec.status.state is RunState.unfinished
-    torque = rec.signals["torque_nm"]
-    assert last_put > 2e9  # the run lasted what the test thinks
-    lost_s = (last_put - int(torque.t_ns[-1])) / 1e9
-    assert lost_s <= 1.0, f"lost {lost_s:.3f} s"
-    # what is there is whole: 10 samples per ms from the start, no gaps
-    assert np.array_equal(torque.t_ns, np.arange(len(torque), dtype=np.int64) * 100_000)
+    assert "last recorded status: running" in rec.status.reason
+    assert last_t > 2e9  # the run lasted what the test thinks
+    # Every channel the run declared is there, each up to at most 1 s before the kill ...
+    assert {c.topic for c in rec.channels()} == set(rec.metadata.channels)
+    assert len(rec.metadata.channels) == 15
+    for c in rec.channels():
+        lost_s = (last_t - int(c.t_ns[-1])) / 1e9
+        assert lost_s <= 1.0, f"{c.topic}: lost {lost_s:.3f} s"
+        # ... and whole: every tick (every sample at 10 kHz) from the start, no gaps.
+        step = 100_000 if c.channel in ("torque_nm", "torque_v") else 1_000_000
+        assert np.all(np.diff(c.t_ns) == step), c.topic
+    assert rec.problems == [p for p in rec.problems if p.startswith("unfinished")]
+    assert [e.name for e in rec.events][:2] == ["start", "spin_up"]
     fixed = read(recover(path))
     assert fixed.finished and fixed.status.state is RunState.crashed
-    assert len(fixed.signals["torque_nm"]) == len(torque)
+    assert fixed.problems == []
+    assert {c.topic: len(c) for c in fixed.channels()} == {c.topic: len(c) for c in rec.channels()}
