@@ -24,6 +24,7 @@ INSTALL_HINT = 'pip install "harpoon-bench[viewer]"'
 # Entity groups of the blueprint, by channel unit or name.
 _SPEED_UNITS = {"rpm", "rad/s", "1/min"}
 _TORQUE_UNITS = {"Nm", "N m", "N·m"}
+_VOLTAGE_UNITS = {"V", "mV"}
 _TRAVEL_UNITS = {"mm", "m"}
 _STATE_KINDS = {EventKind.step: "step", EventKind.phase: "phase", EventKind.stage: "stage"}
 _LEVELS = {
@@ -47,10 +48,17 @@ def require_rerun() -> ModuleType:
 
 
 def entity_path(block: SignalBlock) -> str:
-    """Return the entity a channel is shown as: /speeds, /torques, /travel or /signals."""
+    """Return the entity a channel is shown as: /speeds, /torques, /voltages, /travel or
+    /signals.
+
+    The unit decides before the name: the torque sensor's voltage (``torque_v``, V) is a
+    voltage, whatever its name says.
+    """
     unit, name = block.unit, block.channel
     if unit in _SPEED_UNITS or "speed" in name:
         group = "speeds"
+    elif unit in _VOLTAGE_UNITS:
+        group = "voltages"
     elif unit in _TORQUE_UNITS or "torque" in name:
         group = "torques"
     elif unit in _TRAVEL_UNITS or "travel" in name:
@@ -73,6 +81,7 @@ def blueprint(rr: Any) -> Any:
     side = rrb.Vertical(
         rrb.TextDocumentView(origin="/results/table", name="results"),
         rrb.TextLogView(origin="/log", name="events"),
+        rrb.TimeSeriesView(origin="/voltages", name="telemetry voltage"),
         rrb.TimeSeriesView(origin="/signals", name="other signals"),
     )
     return rrb.Blueprint(

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import re
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,7 +14,16 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from recordings import Event, RecordingError, ResultRow, SignalBlock, read, replay, schema
+from recordings import (
+    Event,
+    RecordingError,
+    ResultRow,
+    SignalBlock,
+    read,
+    replay,
+    schema,
+    signal_topic,
+)
 from tests.recordings.helpers import expected_channels, write_run
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "recording-format.md"
@@ -48,6 +60,13 @@ def test_the_documented_proto_matches_the_schema() -> None:
     text = DOC.read_text()
     block = text.split("```proto\n", 1)[1].split("```", 1)[0]
     assert block == schema.proto_text()
+
+
+def test_the_documented_channels_are_the_ones_a_run_records() -> None:
+    from bench.sequencer import recorded_channels
+
+    rows = re.findall(r"^\| `(/\w+/\w+)` \| `([^`]*)` \|", DOC.read_text(), re.M)
+    assert rows == [(signal_topic(n, p), u) for n, u, p in recorded_channels(True)]
 
 
 def test_replay_yields_the_recorded_stream_in_time_order(tmp_path: Path) -> None:
@@ -162,3 +181,53 @@ def test_without_rerun_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setitem(sys.modules, "rerun", None)
     with pytest.raises(RecordingError, match=r'pip install "harpoon-bench\[viewer\]"'):
         rerun_export.require_rerun()
+
+
+def _views(container: Any) -> Iterator[tuple[Any, Any]]:
+    """Yield (parent container, view) for every view of a blueprint container."""
+    for item in container.contents:
+        if hasattr(item, "origin"):
+            yield container, item
+        else:
+            yield from _views(item)
+
+
+def test_the_blueprint_stacks_speeds_torques_travel_states_and_results_on_one_timeline(
+    tmp_path: Path,
+) -> None:
+    rr = pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from recordings import rerun_export
+    from recordings.samples import path as sample
+
+    bp = rerun_export.blueprint(rr)
+    views = {v.origin: (v.class_identifier, id(parent)) for parent, v in _views(bp.root_container)}
+    stacked = ["/speeds", "/torques", "/travel", "/states", "/results/values"]
+    assert [views[o][0] for o in stacked] == ["TimeSeries"] * len(stacked)
+    assert len({views[o][1] for o in stacked}) == 1  # one column, one above the other
+    assert views["/voltages"][0] == "TimeSeries"
+    assert views["/log"][0] == "TextLog" and views["/results/table"][0] == "TextDocument"
+
+    # A real run's .rrd: each view's origin holds what its name says, all on bench_time.
+    rec = read(sample("engagements-500rpm.mcap"))
+    rerun_export.export_rrd(rec, tmp_path / "run.rrd")
+    entities: set[str] = set()
+    timelines: set[str] = set()
+    for chunk in RrdReader(tmp_path / "run.rrd").stream():
+        if not chunk.is_static and not chunk.entity_path.startswith("/__"):
+            entities.add(chunk.entity_path)
+            timelines.update(chunk.timeline_names)
+    assert timelines == {rerun_export.TIMELINE}
+
+    def under(origin: str) -> set[str]:
+        return {e for e in entities if e.startswith(origin + "/")}
+
+    assert {"/speeds/motor_speed_rpm", "/speeds/encoder_speed_rpm"} <= under("/speeds")
+    assert {"/torques/torque_nm", "/torques/motor_torque_nm"} <= under("/torques")
+    assert under("/travel") == {"/travel/plant/sleeve_travel_m"}
+    assert under("/states") == {"/states/step", "/states/stage"}  # sequencer, synchronizer
+    assert "/results/values/torque_peak_nm" in under("/results/values")
+    assert under("/voltages") == {"/voltages/torque_v"}  # volts, not with the torques
+    # every entity with data is in some view
+    assert all(any(e == o or e.startswith(o + "/") for o in views) for e in entities)
