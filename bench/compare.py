@@ -1,13 +1,13 @@
 """Compare a recording against the model (or another recording), and fit model parameters.
 
 For each engagement in the recording: its conditions (motor speed, the speed difference
-at firing, the valve's response) are read back, the model runs the same engagement the
-bench's way (rig topology, the recording's synchronizer variant), the two torque traces
-are put on one time axis (fire command at zero, refined by cross-correlation within a
-bounded lag), and the differences are measured: torque peak, engaging time, NRMSE and fit
-of the torque over the engagement window, the lag of the peaks. The model's parameters
-come from the caller (``--params`` or the defaults), never from the recording's own rig
-file: that would compare the simulated rig with itself.
+at firing, the valve's response, the brake's field current) are read back, the model runs
+the same engagement the bench's way (rig topology, the recording's synchronizer variant),
+the two torque traces are put on one time axis (fire command at zero, refined by
+cross-correlation within a bounded lag), and the differences are measured: torque peak,
+engaging time, NRMSE and fit of the torque over the engagement window, the lag of the
+peaks. The model's parameters come from the caller (``--params`` or the defaults), never
+from the recording's own rig file: that would compare the simulated rig with itself.
 """
 
 from __future__ import annotations
@@ -76,6 +76,7 @@ class Engagement:
     commands: Commands | None = None  # what the bench commanded over the whole cycle
     t_fire_s: float = 0.0  # the fire command, bench time
     collapse_s: float = math.nan  # fire to the speed difference's collapse (collapse_s())
+    brake_field_current_a: float = math.nan  # as recorded (or stated); NaN: not recorded
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +136,7 @@ class Comparison:
     engagements: list[EngagementMetrics]
     models: list[Trace | None] = field(default_factory=list)
     tests: list[Engagement] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what the reader should know about it
 
     def overall(self) -> dict[str, Any]:
         """Means and worst cases over the engagements."""
@@ -158,6 +160,7 @@ class Comparison:
             "reference": self.reference,
             "overall": self.overall(),
             "engagements": [m.to_dict() for m in self.engagements],
+            "notes": self.notes,
         }
 
 
@@ -195,8 +198,12 @@ def plant_of(rec: Recording) -> tuple[str, str]:
     return plant.get("topology", "rig"), plant.get("synchronizer", "unilateral")
 
 
-def engagements(rec: Recording) -> list[Engagement]:
-    """The recording's engagements with their signals, fire command at t = 0."""
+def engagements(rec: Recording, brake_field_current_a: float | None = None) -> list[Engagement]:
+    """The recording's engagements with their signals, fire command at t = 0.
+
+    brake_field_current_a: the brake's field current as the user states it, for every
+    engagement, instead of the one each row records.
+    """
     fires = [
         e.t_ns
         for e in rec.events
@@ -263,9 +270,47 @@ def engagements(rec: Recording) -> list[Engagement]:
                 torque_peak_nm=v.get("torque_peak_nm", math.nan),
                 engaging_time_s=te,
                 trace=trace,
+                brake_field_current_a=(
+                    v.get("brake_field_current_a", math.nan)
+                    if brake_field_current_a is None
+                    else brake_field_current_a
+                ),
             )
         )
     return out
+
+
+def brake_of(eng: Engagement, params: Params) -> float:
+    """The brake's field current the model runs an engagement with: the recorded one, else
+    (a recording from before the bench recorded it, or a sequence that stated none) the
+    parameters' rig.brake_field_current_a."""
+    a = eng.brake_field_current_a
+    return a if math.isfinite(a) else params.rig.brake_field_current_a
+
+
+def _with_brake(params: Params, eng: Engagement) -> Params:
+    a = brake_of(eng, params)
+    if a == params.rig.brake_field_current_a:
+        return params
+    return params.replace(rig={"brake_field_current_a": a})
+
+
+def brake_note(tests: Sequence[Engagement], params: Params) -> str:
+    """Which engagements have no recorded brake setting, and what the model takes instead."""
+    missing = [e.condition for e in tests if not math.isfinite(e.brake_field_current_a)]
+    if not missing:
+        return ""
+    which = (
+        "every engagement"
+        if len(missing) == len(tests)
+        else ("engagements " + ", ".join(map(str, missing)))
+    )
+    return (
+        f"{which}: no brake field current recorded (a recording from before the bench "
+        "recorded it, or a sequence that stated none); the model's "
+        f"rig.brake_field_current_a = {params.rig.brake_field_current_a:g} A applies "
+        "(--brake-field-current-a states it)"
+    )
 
 
 # --- the model's side -----------------------------------------------------------------------
@@ -297,6 +342,7 @@ def model_engagement(
     phase_rad: where the prong starts against the ring teeth when the sleeve leaves
     neutral (the model's ring_phase_rad), if it has been estimated for this engagement.
     """
+    params = _with_brake(params, eng)
     if phase_rad is not None:
         if synchronizer == "unilateral":
             params = params.replace(unilateral={"ring_phase_rad": phase_rad})
@@ -361,8 +407,9 @@ def replay_all(
         return [run_model(e, params, topology, synchronizer) for e in tests]
     first = tests[0].commands
     assert first is not None
-    rig = _ReplayRig(params, first.start_rpm, topology, synchronizer)
-    return [rig.run(e) for e in tests]
+    rig = _ReplayRig(_with_brake(params, tests[0]), first.start_rpm, topology, synchronizer)
+    # Each cycle with its own brake setting, as the bench set it at the cycle's start.
+    return [rig.run(e, brake_a=brake_of(e, params)) for e in tests]
 
 
 class _ReplayRig:
@@ -379,11 +426,17 @@ class _ReplayRig:
         self._last_valve = math.nan
 
     def run(
-        self, eng: Engagement, lock_tolerance_rpm: float = 3.0, lock_confirm_s: float = 0.02
+        self,
+        eng: Engagement,
+        lock_tolerance_rpm: float = 3.0,
+        lock_confirm_s: float = 0.02,
+        brake_a: float | None = None,
     ) -> ModelRun:
         c = eng.commands
         assert c is not None
         hw, motor, valve = self.hw, self.motor, self.valve
+        if brake_a is not None:
+            hw.plant.set_brake_field_current_a(brake_a)
         n = c.t_s.size
         t = np.empty(n)
         torque = np.empty(n)
@@ -431,7 +484,7 @@ def replay_engagement(
     """
     c = eng.commands
     assert c is not None
-    rig = _ReplayRig(params, c.start_rpm, topology, synchronizer)
+    rig = _ReplayRig(_with_brake(params, eng), c.start_rpm, topology, synchronizer)
     return rig.run(eng, lock_tolerance_rpm, lock_confirm_s)
 
 
@@ -625,12 +678,18 @@ def compare_model(
     topology: str | None = None,
     synchronizer: str | None = None,
     progress: Callable[[int, int], None] | None = None,
+    brake_field_current_a: float | None = None,
 ) -> Comparison:
-    """Every engagement of a recording against the model with these parameters."""
+    """Every engagement of a recording against the model with these parameters.
+
+    Each engagement's brake setting is the recorded one, or brake_field_current_a for all
+    when given; where neither is, the parameters' (a note says so).
+    """
     topo, sync = plant_of(rec)
     topo, sync = topology or topo, synchronizer or sync
-    tests = engagements(rec)
-    out = Comparison("model", [], [], tests)
+    tests = engagements(rec, brake_field_current_a)
+    note = brake_note(tests, params)
+    out = Comparison("model", [], [], tests, [note] if note else [])
     runs = replay_all(tests, params, topo, sync)
     for i, (e, mr) in enumerate(zip(tests, runs, strict=True)):
         out.models.append(mr.trace)
@@ -653,6 +712,11 @@ def compare_recordings(
         r = refs.get(e.condition)
         if r is None:
             continue
+        a, b = e.brake_field_current_a, r.brake_field_current_a
+        if math.isfinite(a) and math.isfinite(b) and a != b:
+            out.notes.append(
+                f"engagement {e.condition}: brake field current {a:g} A, {b:g} A in {other.path}"
+            )
         out.tests.append(e)
         out.models.append(r.trace)
         out.engagements.append(measure(e, r.trace, r.torque_peak_nm, r.collapse_s, r.engaged, tol))
@@ -943,10 +1007,12 @@ def fit(
     topology: str | None = None,
     synchronizer: str | None = None,
     max_evaluations: int = 60,
+    brake_field_current_a: float | None = None,
 ) -> FitResult:
     """Least-squares estimate of the named parameters from the recording's engagements.
 
     bounds: (lo, hi) for some or all of the names (the others: [start/5, start*5]).
+    brake_field_current_a: the brake setting of every engagement, as compare_model's.
     """
     if not names:
         raise CompareError("--fit: name at least one parameter")
@@ -976,7 +1042,16 @@ def fit(
 
     topo, sync = plant_of(rec)
     topo, sync = topology or topo, synchronizer or sync
-    tests = engagements(rec)
+    tests = engagements(rec, brake_field_current_a)
+    stated = sorted(
+        {e.brake_field_current_a for e in tests if math.isfinite(e.brake_field_current_a)}
+    )
+    if "rig.brake_field_current_a" in names and stated:
+        raise CompareError(
+            "--fit rig.brake_field_current_a: the brake's field current is a condition of "
+            f"the test, recorded or stated ({', '.join(f'{a:g}' for a in stated)} A), not a "
+            "model parameter; fit the brake's characteristic (rig.brake_rated_torque_nm)"
+        )
     pitch = params.synchronizer.pitch_rad
     phases = [
         estimate_phase(e, params, topo, sync, pitch) if e.commands is None else None for e in tests
@@ -991,7 +1066,10 @@ def fit(
         )
 
     z0 = np.ones(x0.size)
-    before = compare_model(rec, params, tol, topology=topo, synchronizer=sync)
+    before = compare_model(
+        rec, params, tol, topology=topo, synchronizer=sync,
+        brake_field_current_a=brake_field_current_a,
+    )  # fmt: skip
     r0 = fun(z0)
     sol = least_squares(
         fun,
@@ -1020,7 +1098,10 @@ def fit(
     except np.linalg.LinAlgError:
         ci = np.full(n, math.nan)
     fitted = with_values(params, names, est)
-    after = compare_model(rec, fitted, tol, topology=topo, synchronizer=sync)
+    after = compare_model(
+        rec, fitted, tol, topology=topo, synchronizer=sync,
+        brake_field_current_a=brake_field_current_a,
+    )  # fmt: skip
     return FitResult(
         names=list(names),
         start=x0.tolist(),

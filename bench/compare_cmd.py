@@ -84,8 +84,9 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option(
                 "--brake-field-current-a",
-                help="The brake's field current during the test (A): a test condition the "
-                "bench does not record (no brake device), so state it [default: the model's, "
+                help="The brake's field current during the test (A), for every engagement, "
+                "instead of the one each result row records (the sequence's setting) "
+                "[default: as recorded; for a recording without it, the model's "
                 "rig.brake_field_current_a].",
                 show_default=False,
             ),
@@ -166,7 +167,7 @@ def register(app: typer.Typer) -> None:
                 raise CompareError("--fit fits the model: it does not go with --against")
             rec = load(recording)
             params = load_params(params_file)
-            if brake_current is not None:
+            if brake_current is not None:  # checked here, and the fallback of a row without one
                 params = params.replace(rig={"brake_field_current_a": brake_current})
             if against is not None and against.suffix.lower() == ".npz":
                 result = compare_saved(rec, against, tol)
@@ -178,14 +179,19 @@ def register(app: typer.Typer) -> None:
                 names = [n.strip() for n in fit_names.split(",") if n.strip()]
                 bounds = parse_bounds(bounds_text) if bounds_text is not None else None
                 with err.status(f"fitting {', '.join(names)} to {recording}"):
-                    fitted = fit(rec, names, params, bounds=bounds, tol=tol)
+                    fitted = fit(
+                        rec, names, params, bounds=bounds, tol=tol,
+                        brake_field_current_a=brake_current,
+                    )  # fmt: skip
                 result = fitted.after
             else:
                 fitted = None
-                result = compare_model(rec, params, tol)
+                result = compare_model(rec, params, tol, brake_field_current_a=brake_current)
         except (CompareError, ParameterError) as exc:
             err.print(error_text(exc))
             raise typer.Exit(2) from None
+        for note in result.notes:
+            err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
         if as_json:
             data = result.to_dict()
             if fitted is not None:

@@ -14,6 +14,7 @@ import json
 import signal
 import sys
 import time
+import tomllib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ from types import FrameType
 from typing import Any
 
 from bench import rig as rigs
-from bench.sequence import Condition, Sequence, SequenceFileError, load
+from bench.sequence import Condition, Sequence, SequenceFileError, brake_settings, load
 from bench.sequencer import EXIT_ABORTED, Outcome, Sequencer, recorded_channels
 from recordings import (
     Event,
@@ -44,6 +45,7 @@ CSV_FIELDS = (
     "repeat",
     "motor_rpm",
     "dspeed_rpm",
+    "brake_field_current_a",
     "dspeed_at_fire_rpm",
     "torque_peak_nm",
     "engaging_time_s",
@@ -98,6 +100,61 @@ def remaining_conditions(sequence: Sequence, resume: Path) -> tuple[list[Conditi
     return todo, f"{resume} ({state.value}: {old.status.reason or 'no reason recorded'})"
 
 
+def brake_notes(conditions: list[Condition], cfg: rigs.RigConfig, base: Path) -> list[str]:
+    """What the run tells the operator about the brake before it starts (one line, or none).
+
+    The brake's field current is the operator's to set: the bench has no brake device. On
+    a hardware rig the line asks for the sequence's setting (one for the whole run: the
+    run cannot wait while it is changed); on a simulated rig the plant's brake takes the
+    sequence's setting, and the line warns when the rig's parameter file states another.
+    """
+    stated = brake_settings(conditions)
+    if cfg.motor.backend == "hardware":
+        if len(stated) > 1:
+            raise RunInputError(
+                "brake_field_current_a: the conditions need "
+                + ", ".join(f"{a:g}" for a in stated)
+                + " A; the bench cannot set the brake and the run does not stop while the "
+                "operator changes it: run one sequence per brake setting"
+            )
+        if not stated:
+            return [
+                "brake: the sequence states no field current for the eddy-current brake; "
+                "the rows record none (compare then needs --brake-field-current-a)"
+            ]
+        return [
+            f"brake: set the eddy-current brake's field current to {stated[0]:g} A on the "
+            "rig (the bench cannot set it); the rows record it as stated"
+        ]
+    plant = _stated_plant_brake(cfg, base)
+    if plant is None or all(a == plant for a in stated):
+        return []
+    return [
+        "warning: the sequence's brake field current ("
+        + ", ".join(f"{a:g}" for a in stated if a != plant)
+        + f" A) overrides the rig's plant parameter rig.brake_field_current_a = {plant:g} A "
+        f"({cfg.plant.params})"
+    ]
+
+
+def _stated_plant_brake(cfg: rigs.RigConfig, base: Path) -> float | None:
+    """The brake field current the rig file's plant parameter file states, if it does.
+
+    A file that cannot be read is the rig's own error, reported when it is built.
+    """
+    if cfg.plant.params is None:
+        return None
+    try:
+        data = tomllib.loads((base / cfg.plant.params).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    rig = data.get("rig")
+    value = rig.get("brake_field_current_a") if isinstance(rig, dict) else None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value)
+
+
 @contextmanager
 def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[None]:
     """Ctrl-C once: finish the engagement and stop; twice: stop now. SIGTERM: stop now."""
@@ -147,7 +204,11 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
 
 
 class _CsvRows:
-    """Result rows appended to a CSV as they come (flushed: a crash keeps every row)."""
+    """Result rows appended to a CSV as they come (flushed: a crash keeps every row).
+
+    A value the row does not hold (the brake setting of a sequence that states none) is
+    left empty.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -159,7 +220,7 @@ class _CsvRows:
     def add(self, row: ResultRow) -> None:
         v = row.values
         self._w.writerow(
-            [f"{v[k]:.6g}" for k in CSV_FIELDS[:-2]]
+            [f"{v[k]:.6g}" if k in v else "" for k in CSV_FIELDS[:-2]]
             + ["" if row.passed is None else ("yes" if row.passed else "no"), row.reason]
         )
         self._f.flush()
@@ -200,6 +261,10 @@ def run_sequence(
         raise RunInputError(str(exc)) from None
     if realtime:
         cfg = cfg.model_copy(update={"rig": cfg.rig.model_copy(update={"pace": True})})
+    base = Path(source).parent if not source.startswith("<") else Path.cwd()
+    notes = brake_notes(conditions, cfg, base)
+    for line in notes:
+        notify(line)
     if cfg.motor.backend != "hardware":
         # Compile the simulated plant now, not at its first use inside the control loop,
         # where the stall would trip the watchdog (a fresh install compiles for a minute).
@@ -221,7 +286,6 @@ def run_sequence(
         if path.exists():
             raise RunInputError(f"--out {path}: exists already; a run never overwrites one")
     try:
-        base = Path(source).parent if not source.startswith("<") else Path.cwd()
         the_rig = rigs.build(cfg, source, base)
     except rigs.RigFileError as exc:
         raise RunInputError(str(exc)) from None
@@ -251,6 +315,9 @@ def run_sequence(
             if cal_warning:
                 t_ns = the_rig.clock.now_ns()
                 recorder(Event(t_ns, EventKind.warning, "calibration age", detail=cal_warning))
+            for line in notes:
+                kind = EventKind.warning if line.startswith("warning") else EventKind.info
+                recorder(Event(the_rig.clock.now_ns(), kind, "brake setting", detail=line))
 
         def row_out(row: ResultRow) -> None:
             if rows_csv is not None:

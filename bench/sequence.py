@@ -2,9 +2,9 @@
 
 A sequence file (TOML, docs/sequences.md) says how each engagement is done (the steps of
 the cycle and their settings), which conditions to run (sweeps over motor speed, speed
-difference, direction and repeats, optionally shuffled with a seed), the limits the run
-is watched against (warning, alarm and trip levels) and what an engagement must meet to
-pass. Validation errors name the file and the key; nothing is clipped silently.
+difference, direction, brake setting and repeats, optionally shuffled with a seed), the
+limits the run is watched against (warning, alarm and trip levels) and what an engagement
+must meet to pass. Validation errors name the file and the key; nothing is clipped silently.
 """
 
 from __future__ import annotations
@@ -58,12 +58,36 @@ class Steps(_M):
     stop_ramp_timeout_s: float = Field(10.0, gt=0)
 
 
+def _check_brake(v: float | None) -> None:
+    if v is not None and not (math.isfinite(v) and v >= 0.0):
+        raise ValueError(
+            f"brake_field_current_a: {v!r} must be a field current of 0 A or more (finite)"
+        )
+
+
+class Conditions(_M):
+    """Conditions of every engagement unless a sweep states its own.
+
+    brake_field_current_a: the eddy-current brake's field current (A). The operator sets
+    it on the rig (the bench has no brake device); on a simulated rig the plant's brake
+    takes it. None: not stated (a simulated rig keeps its plant's parameter).
+    """
+
+    brake_field_current_a: float | None = None
+
+    @model_validator(mode="after")
+    def _values(self) -> Conditions:
+        _check_brake(self.brake_field_current_a)
+        return self
+
+
 class Sweep(_M):
     """Conditions: every combination of the lists, each repeated ``repeats`` times."""
 
     motor_rpm: list[float] = Field(min_length=1)
     dspeed_rpm: list[float] = Field(min_length=1)
     direction: list[Direction] = Field(default=["sleeve-faster"], min_length=1)
+    brake_field_current_a: list[float] | None = Field(None, min_length=1)  # else [conditions]
     repeats: int = Field(1, ge=1, le=1000)
 
     @model_validator(mode="after")
@@ -76,6 +100,8 @@ class Sweep(_M):
                 raise ValueError(
                     f"dspeed_rpm: {v!r} must be in (0, 500] rpm (the sign is 'direction')"
                 )
+        for b in self.brake_field_current_a or []:
+            _check_brake(b)
         return self
 
 
@@ -143,6 +169,7 @@ class SequenceFile(_M):
 
     sequence: SequenceInfo
     steps: Steps = Steps()
+    conditions: Conditions = Conditions()
     sweep: list[Sweep] = Field(min_length=1)
     order: Order = Order()
     limits: Limits = Limits()
@@ -158,6 +185,7 @@ class Condition:
     dspeed_rpm: float
     direction: Direction
     repeat: int
+    brake_field_current_a: float | None = None  # A; None: not stated
 
     @property
     def signed_dspeed_rpm(self) -> float:
@@ -179,14 +207,29 @@ class Sequence:
         return self.spec.sequence.name
 
     def conditions(self) -> list[Condition]:
-        """The sweep expanded into engagements, in run order (shuffled if asked, seeded)."""
-        raw: list[tuple[float, float, Direction, int]] = []
+        """The sweep expanded into engagements, in run order (shuffled if asked, seeded).
+
+        The brake setting is the outermost of a sweep's lists: each setting's conditions
+        run together.
+        """
+        raw: list[tuple[float, float, Direction, int, float | None]] = []
+        default_brake = self.spec.conditions.brake_field_current_a
         for sw in self.spec.sweep:
-            for n, dn, direction in itertools.product(sw.motor_rpm, sw.dspeed_rpm, sw.direction):
-                raw += [(n, dn, direction, r) for r in range(sw.repeats)]
+            brakes: list[float | None] = [default_brake]
+            if sw.brake_field_current_a is not None:
+                brakes = [*sw.brake_field_current_a]
+            for b, n, dn, direction in itertools.product(
+                brakes, sw.motor_rpm, sw.dspeed_rpm, sw.direction
+            ):
+                raw += [(n, dn, direction, r, b) for r in range(sw.repeats)]
         if self.spec.order.randomize:
             random.Random(self.spec.order.seed).shuffle(raw)
-        return [Condition(i, n, dn, d, r) for i, (n, dn, d, r) in enumerate(raw)]
+        return [Condition(i, n, dn, d, r, b) for i, (n, dn, d, r, b) in enumerate(raw)]
+
+
+def brake_settings(conditions: list[Condition]) -> list[float]:
+    """The brake field currents the conditions state, each once, ascending."""
+    return sorted({b for c in conditions if (b := c.brake_field_current_a) is not None})
 
 
 def resolve(sequence: str | Path | None) -> tuple[str, str]:

@@ -150,7 +150,11 @@ class Outcome:
 
 
 def row_fields(cond: Condition, det: Detection | None) -> tuple[dict[str, float], dict[str, str]]:
-    """The values and units of one engagement's result row."""
+    """The values and units of one engagement's result row.
+
+    The brake setting only when the sequence states it: what a simulated plant's brake
+    had otherwise is the plant's hidden parameter, not a condition of the test.
+    """
     nan = math.nan
     values = {
         "condition": float(cond.index),
@@ -174,6 +178,9 @@ def row_fields(cond: Condition, det: Detection | None) -> tuple[dict[str, float]
         "valve_response_s": "s",
         "engaged": "",
     }
+    if cond.brake_field_current_a is not None:
+        values["brake_field_current_a"] = cond.brake_field_current_a
+        units["brake_field_current_a"] = "A"
     return values, units
 
 
@@ -230,7 +237,10 @@ class Sequencer:
         self._torque_max = math.nan  # largest |torque_nm| of this tick, NaN ignored
         self.valve_sensed: ValveState | None = None
         self._motor_status = rig.motor.read()
-        sim = rig.hardware is not None
+        hw = rig.hardware
+        sim = hw is not None
+        # A simulated plant's own brake setting, for the conditions that state none.
+        self._plant_brake = 0.0 if hw is None else hw.plant.params.rig.brake_field_current_a
         self._buf = ChannelBuffer(
             _TICK_CHANNELS + (_PLANT_CHANNELS if sim else []),
             _BLOCK_CHANNELS,
@@ -500,6 +510,13 @@ class Sequencer:
         self._set_step(step)
         rig, s, c = self.rig, self.steps, self.condition
         if step is Step.SPIN_UP:
+            if rig.hardware is not None:
+                # A simulated plant's brake takes the condition's setting, else its own; on
+                # a real rig the operator sets it (bench/run.py tells them).
+                brake = c.brake_field_current_a
+                rig.hardware.plant.set_brake_field_current_a(
+                    self._plant_brake if brake is None else brake
+                )
             if not self._motor_enabled():
                 rig.motor.enable()
             rig.motor.set_speed_rpm(c.motor_rpm)

@@ -205,6 +205,18 @@ class Plant:
         self._on_rig = bool(p[L.TOPO] == L.TOPO_RIG)
         self._fixed_run: Callable[..., tuple[float, int]] | None = None
 
+    def set_brake_field_current_a(self, current_a: float) -> None:
+        """Set the rig's eddy-current brake to this field current from the next step on.
+
+        What the operator does on the rig between engagements. Not for every tick: the
+        parameter vector is packed anew.
+        """
+        if current_a == self.params.rig.brake_field_current_a:
+            return
+        self.params = self.params.replace(rig={"brake_field_current_a": current_a})
+        self._p = L.pack(self.params, self.topology, self.synchronizer)
+        self._pk = kernel_params(self._p)
+
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_fixed_run"] = None  # a compiled entry point does not pickle; found anew

@@ -29,6 +29,27 @@ def test_the_shipped_default_is_the_thesis_rig_study() -> None:
     ]
     assert all(c.direction == "sleeve-faster" for c in conds)  # the unilateral rule
     assert [c.index for c in conds] == list(range(12))
+    # The shipped rig's light brake (docs/decisions.md), stated as the test's condition.
+    assert {c.brake_field_current_a for c in conds} == {0.05}
+
+
+def test_the_brake_setting_from_the_conditions_or_swept() -> None:
+    assert {c.brake_field_current_a for c in parse(MINIMAL, "t.toml").conditions()} == {None}
+    stated = MINIMAL.replace("[[sweep]]", "[conditions]\nbrake_field_current_a = 0.05\n[[sweep]]")
+    assert [c.brake_field_current_a for c in parse(stated, "t.toml").conditions()] == [0.05] * 2
+    # A sweep's own list is the outermost: each setting's conditions run together.
+    swept = stated + "[[sweep]]\nmotor_rpm = [300.0]\ndspeed_rpm = [10.0, 20.0]\n"
+    swept += "brake_field_current_a = [0.0, 0.2]\n"
+    conds = parse(swept, "t.toml").conditions()
+    assert [(c.brake_field_current_a, c.motor_rpm, c.dspeed_rpm) for c in conds] == [
+        (0.05, 500.0, 10.0),
+        (0.05, 500.0, 20.0),
+        (0.0, 300.0, 10.0),
+        (0.0, 300.0, 20.0),
+        (0.2, 300.0, 10.0),
+        (0.2, 300.0, 20.0),
+    ]
+    assert [c.index for c in conds] == list(range(6))
 
 
 def test_repeats_directions_and_a_seeded_shuffle() -> None:
@@ -47,6 +68,9 @@ def test_repeats_directions_and_a_seeded_shuffle() -> None:
     assert key != [(c.motor_rpm, c.signed_dspeed_rpm, c.repeat) for c in plain]
 
 
+SWEPT = "dspeed_rpm = [10.0]\nbrake_field_current_a"
+
+
 @pytest.mark.parametrize(
     ("change", "expect"),
     [
@@ -59,6 +83,24 @@ def test_repeats_directions_and_a_seeded_shuffle() -> None:
         ),
         (("[[sweep]]", "[steps]\nhold_s = -1.0\n[[sweep]]"), "steps.hold_s"),
         (("[[sweep]]", "[criteria]\ntorque_peak_nm = [30.0, 10.0]\n[[sweep]]"), "criteria"),
+        (
+            ("[[sweep]]", "[conditions]\nbrake_field_current_a = -0.1\n[[sweep]]"),
+            "conditions: brake_field_current_a: -0.1 must be a field current of 0 A or more",
+        ),
+        (
+            ("[[sweep]]", "[conditions]\nbrake_field_current_a = inf\n[[sweep]]"),
+            "conditions: brake_field_current_a: inf",
+        ),
+        (
+            ("[[sweep]]", "[conditions]\nbrake_field_current_a = nan\n[[sweep]]"),
+            "conditions: brake_field_current_a: nan",
+        ),
+        (("[[sweep]]", "[conditions]\nbrake = 0.05\n[[sweep]]"), "conditions.brake"),
+        (
+            ("dspeed_rpm = [10.0, 20.0]", f"{SWEPT} = [0.05, -1.0]"),
+            "sweep.0: brake_field_current_a: -1.0",
+        ),
+        (("dspeed_rpm = [10.0, 20.0]", f"{SWEPT} = []"), "sweep.0.brake_field_current_a"),
     ],
 )
 def test_bad_files_name_the_file_and_the_key(change: tuple[str, str], expect: str) -> None:

@@ -2,7 +2,8 @@
 
     python -m tests.data.make_samples
 
-Three short runs on the simulated rig, so that `info`, `view`, `replay`, `export` and
+Three short runs on the simulated rig, the brake at the shipped rig's 0.05 A (stated by the
+sequence, so every row records it), so that `info`, `view`, `replay`, `export` and
 `compare` can be tried on a fresh install:
 - engagements-500rpm.mcap: three engagements at 500 rpm, 20/35/50 rpm, default model;
 - hidden-parameters.mcap: the same on a rig whose prototype spring and first coupling
@@ -34,6 +35,8 @@ description = "sample recording (tests/data/make_samples.py)"
 stable_settle_s = 0.1
 hold_s = 0.3
 cool_down_s = 0.05
+[conditions]
+brake_field_current_a = 0.05
 [[sweep]]
 motor_rpm = [500.0]
 dspeed_rpm = [20.0, 35.0, 50.0]

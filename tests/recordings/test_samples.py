@@ -11,6 +11,7 @@ def test_the_samples_read_with_their_status() -> None:
     ok = read(path("engagements-500rpm.mcap"))
     assert ok.finished and ok.status.state is RunState.completed
     assert [r.values["dspeed_rpm"] for r in ok.results] == [20.0, 35.0, 50.0]
+    assert [r.values["brake_field_current_a"] for r in ok.results] == [0.05] * 3  # as stated
     hidden = read(path("hidden-parameters.mcap"))
     assert "1240" in hidden.metadata.model_parameters
     tripped = read(path("tripped.mcap"))
