@@ -32,6 +32,10 @@ ENCODER_CPR = 4 * ENCODER_PPR  # x4 quadrature
 ENCODER_MAX_COUNT_RATE = 4 * 160_000  # 160 kHz max pulse frequency, x4 edges
 
 
+_new = object.__new__
+_set = object.__setattr__  # how a frozen dataclass sets its fields
+
+
 @dataclass(frozen=True, slots=True)
 class Block:
     """Samples that arrived since the last read: bench-clock times and values."""
@@ -48,6 +52,18 @@ class Block:
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
+
+    @staticmethod
+    def of(t_ns: IntArray, values: FloatArray) -> Block:
+        """A block of two 1-D arrays known to be of one length, without the shape check.
+
+        For the every-tick paths of the drivers' own code, where the arrays are made one
+        beside the other; anything else goes through Block(...).
+        """
+        b = _new(Block)
+        _set(b, "t_ns", t_ns)
+        _set(b, "values", values)
+        return b
 
     @staticmethod
     def empty() -> Block:
@@ -323,8 +339,20 @@ class Encoder(ABC):
         """Cumulative counts that arrived since the last read (values are whole numbers)."""
         t, c = self._read_counts()
         n = t.shape[0]
+        hist = self._hist
+        if n == 1 and c.shape[0] == 1:  # every tick: in Python scalars, the tests below
+            ti, ci = t.item(0), c.item(0)
+            if hist:
+                p_t, p_c = hist[-1]
+                if abs(ci - p_c) > ENCODER_MAX_COUNT_RATE * (ti - p_t) * 1e-9 + 2:
+                    self._trk.glitches += 1
+            hist.append((ti, ci))
+            t_first = ti - self._window_ns
+            while hist[0][0] < t_first:
+                hist.popleft()
+            self._trk.update(t)
+            return Block.of(t, c.astype(np.float64))
         if n:
-            hist = self._hist
             prev = hist[-1] if hist else None
             for ti, ci in zip(t.tolist(), c.tolist(), strict=True):
                 # More counts than the encoder can give in the time: noise pulses, not motion.

@@ -471,7 +471,7 @@ class SimTorqueSensor(TorqueSensor):
                 else:
                     self._pool_i = j + k
                     v += self._pool[j : j + k]
-            return Block(t, v)
+            return Block.of(t, v)  # t and v both of the tick's k samples
         cur = self._shaft_torque(rows)
         n = cur.shape[0]
         if n == 0:
