@@ -2,11 +2,13 @@
 
 The points go to a pool of worker processes on this machine (``ProcessPoolExecutor``)
 or to a Dask cluster (``bench.sweep_dask``); either way each worker parses the study
-and loads the compiled kernel once, then runs points by index. Rows are appended to
+once and loads the compiled kernel once, then runs points by index. Each task names its
+study by fingerprint, and a worker keeps every study it was prepared for under that key,
+so sweeps of different studies can share one cluster. Rows are appended to
 ``results.csv`` as they come back, so a killed sweep keeps what it finished, and the file
 is rewritten sorted by point index at the end: a local run and a Dask run of the same
-study give the same file. A point whose simulation raises gets a row with status
-``error`` and the reason; the sweep goes on.
+study give the same file. A point whose simulation raises, or whose worker process dies,
+gets a row with status ``error`` and the reason; the sweep goes on.
 """
 
 from __future__ import annotations
@@ -20,13 +22,17 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from bench.study import Point, Study, StudyFileError, parse
+
+# What a point gives back: its row, and the channels kept (None if none).
+Outcome = tuple[dict[str, str], dict | None]
 
 RESULTS = "results.csv"
 MANIFEST = "sweep.json"
@@ -37,8 +43,18 @@ class SweepError(RuntimeError):
     """The sweep cannot start or continue (output folder, resume mismatch, missing extra)."""
 
 
-# One study per worker process, set by init_worker (pool initializer or Dask plugin).
-_WORKER: dict[str, Any] = {}
+class EngineError(RuntimeError):
+    """The workers failed, not a point (a worker without the study, a lost scheduler).
+
+    The sweep stops; the rows done are in the table and ``--resume`` continues.
+    """
+
+
+# The studies this process was prepared for, by fingerprint (init_worker), and what it
+# did: studies parsed, kernel warm-ups, points run (worker_stats).
+_STUDIES: dict[str, Study] = {}
+_STATS = {"prepared": 0, "warmed": 0, "points": 0}
+READY_PAUSE_S = 0.01
 
 
 def warm_kernel() -> None:
@@ -49,18 +65,63 @@ def warm_kernel() -> None:
     Plant(gear=1, motor_rpm=500.0, topology="rig", synchronizer="unilateral").step(1e-3)
 
 
-def init_worker(text: str, source: str) -> None:
-    """Prepare this process for points of the study: parse it and warm the kernel."""
-    if _WORKER.get("key") == (text, source):
-        return
-    _WORKER["study"] = parse(text, source)
-    _WORKER["key"] = (text, source)
-    warm_kernel()
+def init_worker(text: str, source: str, key: str | None = None) -> str:
+    """Prepare this process for points of the study: parse it, warm the kernel once.
+
+    The study is kept under its fingerprint (returned) beside any other this process
+    holds. ``key``: the fingerprint the client computed; a worker whose parse differs
+    (another harpoon-bench version) refuses.
+    """
+    if key is None or key not in _STUDIES:
+        study = parse(text, source)
+        mine = study.fingerprint()
+        if key is not None and mine != key:
+            raise EngineError(
+                f"{source}: fingerprint {mine} on this worker, {key} on the client; "
+                "is the same harpoon-bench version installed on every worker?"
+            )
+        key = mine
+        if key not in _STUDIES:
+            _STUDIES[key] = study
+            _STATS["prepared"] += 1
+    if not _STATS["warmed"]:
+        warm_kernel()
+        _STATS["warmed"] += 1
+    return key
 
 
-def run_indexed(index: int, values: tuple[Any, ...]) -> tuple[dict[str, str], dict | None]:
-    """Run one point of the study this worker was prepared for (see init_worker)."""
-    return run_point(_WORKER["study"], Point(index, values))
+def _prepared(key: str) -> Study:
+    study = _STUDIES.get(key)
+    if study is None:
+        raise EngineError(
+            f"worker process {os.getpid()} was not prepared for study {key} (it holds "
+            f"{', '.join(sorted(_STUDIES)) or 'none'}); no point runs under an unknown study"
+        )
+    return study
+
+
+def run_indexed(key: str, index: int, values: tuple[Any, ...]) -> Outcome:
+    """Run one point of the study with fingerprint ``key`` (prepared by init_worker)."""
+    study = _prepared(key)
+    _STATS["points"] += 1
+    return run_point(study, Point(index, values))
+
+
+def worker_ready(key: str) -> int:
+    """A worker's answer that it holds the study: its process id (after a short pause)."""
+    _prepared(key)
+    time.sleep(READY_PAUSE_S)  # so that one fast worker does not answer for all
+    return os.getpid()
+
+
+def worker_stats() -> dict[str, Any]:
+    """This process's studies (fingerprints) and counts: prepared, warmed, points."""
+    return {"pid": os.getpid(), "studies": sorted(_STUDIES), **_STATS}
+
+
+def in_flight(workers: int) -> int:
+    """Points kept in flight for this many workers (a million-point study queues few)."""
+    return max(8, 4 * workers)
 
 
 def columns(study: Study) -> list[str]:
@@ -95,20 +156,31 @@ def _metric(summary: dict[str, Any], name: str) -> Any:
     return summary.get(name)
 
 
+def _row_head(study: Study, point: Point) -> dict[str, str]:
+    row = {"point": str(point.index), "seed": str(study.seed)}
+    row.update({n: format_value(v) for n, v in zip(study.factor_names, point.values, strict=True)})
+    return row
+
+
+def error_row(study: Study, point: Point, reason: str) -> dict[str, str]:
+    """The row of a point that has no result: status error, metrics empty, the reason."""
+    row = _row_head(study, point)
+    row.update(dict.fromkeys(study.spec.outputs.metrics, ""))
+    row.update(status=STATUS_ERROR, reason=reason)
+    return row
+
+
 def run_point(study: Study, point: Point) -> tuple[dict[str, str], dict[str, np.ndarray] | None]:
     """Simulate one point: its row, and the channels the study keeps (None if none)."""
     from sim import simulate
 
-    row = {"point": str(point.index), "seed": str(study.seed)}
-    row.update({n: format_value(v) for n, v in zip(study.factor_names, point.values, strict=True)})
     metrics = study.spec.outputs.metrics
     keep = study.spec.outputs.channels
     try:
         result = simulate(study.scenario(point.values))
     except Exception as exc:  # any failure of one point is that point's result
-        row.update(dict.fromkeys(metrics, ""))
-        row.update(status=STATUS_ERROR, reason=f"{type(exc).__name__}: {exc}")
-        return row, None
+        return error_row(study, point, f"{type(exc).__name__}: {exc}"), None
+    row = _row_head(study, point)
     summary = result.summary()
     row.update({m: format_value(_metric(summary, m)) for m in metrics})
     failures = [s.failure for s in result.shifts if s.failure]
@@ -168,37 +240,87 @@ def _line(cols: list[str], row: dict[str, str]) -> str:
 class LocalEngine:
     """Worker processes on this machine; with one worker, this process itself."""
 
-    def __init__(self, study: Study, workers: int) -> None:
+    # What each pool process runs first (a test wraps it; the workers must import it).
+    initializer: Callable[..., Any] = staticmethod(init_worker)
+    # A dead pool process fails every point in flight: _run_all finds the one that killed it.
+    shared_fate = True
+
+    def __init__(self, study: Study, workers: int, in_process: bool | None = None) -> None:
+        self.study = study
+        self.key = study.fingerprint()
         self.workers = max(1, workers)
+        self._in_process = self.workers == 1 if in_process is None else in_process
         self._pool: cf.ProcessPoolExecutor | None = None
-        if self.workers == 1:
-            init_worker(study.text, study.source)
+        if self._in_process:
+            type(self).initializer(study.text, study.source)
         else:
-            # spawn, not fork: the parent may already run threads (the progress bar).
-            self._pool = cf.ProcessPoolExecutor(
-                self.workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=init_worker,
-                initargs=(study.text, study.source),
-            )
+            self._start()
+
+    def _start(self) -> None:
+        # spawn, not fork: the parent may already run threads (the progress bar).
+        self._pool = cf.ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=type(self).initializer,
+            initargs=(self.study.text, self.study.source),
+        )
 
     @property
     def description(self) -> str:
         """What runs the points, for the console."""
-        return "this process" if self._pool is None else f"{self.workers} local processes"
+        return "this process" if self._in_process else f"{self.workers} local processes"
+
+    def wait_ready(self) -> None:
+        """Return once every worker process has started and holds the study (start-up)."""
+        if self._in_process:
+            return
+        if self._pool is None:
+            self._start()
+        assert self._pool is not None
+        seen: set[int] = set()
+        try:
+            while len(seen) < self.workers:
+                futs = [self._pool.submit(worker_ready, self.key) for _ in range(self.workers)]
+                seen.update(f.result() for f in futs)
+        except BrokenProcessPool as exc:
+            raise EngineError(
+                f"the local worker processes died while starting ({exc}); see the log above"
+            ) from None
+
+    def window(self) -> int:
+        """Points to keep in flight."""
+        return in_flight(self.workers)
 
     def submit(self, point: Point) -> cf.Future:
         """Start one point; the future's result is run_point's."""
-        if self._pool is not None:
-            return self._pool.submit(run_indexed, point.index, point.values)
-        fut: cf.Future = cf.Future()
-        fut.set_result(run_indexed(point.index, point.values))
+        fut: cf.Future
+        if not self._in_process:
+            if self._pool is None:  # after a crash (restart), started when next needed
+                self.wait_ready()
+            assert self._pool is not None
+            try:
+                return self._pool.submit(run_indexed, self.key, point.index, point.values)
+            except BrokenProcessPool as exc:  # broke since the last result: as a lost point
+                fut = cf.Future()
+                fut.set_exception(exc)
+                return fut
+        fut = cf.Future()
+        fut.set_result(run_indexed(self.key, point.index, point.values))
         return fut
+
+    def lost(self, exc: BaseException | None) -> bool:
+        """Whether a point's failure is its worker process dying."""
+        return isinstance(exc, BrokenProcessPool)
+
+    def restart(self) -> None:
+        """Drop a broken pool; a new one starts with the next point."""
+        self.close()
 
     def close(self) -> None:
         """Stop the workers."""
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
 
 
 @dataclass(slots=True)
@@ -213,6 +335,8 @@ class SweepResult:
     errors: int
     not_engaged: int
     elapsed_s: float
+    startup_s: float = 0.0  # starting and preparing the workers, before the first point
+    run_s: float = 0.0  # from the first point submitted to the last result
     plots: list[Path] = field(default_factory=list)
     sensitivity: Path | None = None
     engine: str = ""
@@ -307,13 +431,16 @@ def run_sweep(
         engine = DaskEngine(study, scheduler=scheduler, workers=n_workers)
     else:
         engine = LocalEngine(study, min(n_workers, max(1, len(todo))))
-    if on_start is not None:
-        on_start(len(points), len(todo), engine.description)
     cols = columns(study)
     results = out / RESULTS
     rows = dict(done)
     errors = 0
+    t1 = t2 = time.perf_counter()
     try:
+        engine.wait_ready()
+        t1 = t2 = time.perf_counter()
+        if on_start is not None:
+            on_start(len(points), len(todo), engine.description)
         with results.open("a", newline="", encoding="utf-8") as f:
             for k, (row, channels) in enumerate(_run_all(engine, todo), start=1):
                 f.write(_line(cols, row))
@@ -326,6 +453,7 @@ def run_sweep(
                 errors += row["status"] == STATUS_ERROR
                 if on_progress is not None:
                     on_progress(k, len(todo), errors)
+        t2 = time.perf_counter()
     finally:
         engine.close()
         write_rows(results, cols, rows)
@@ -339,6 +467,8 @@ def run_sweep(
         errors=sum(r["status"] == STATUS_ERROR for r in rows.values()),
         not_engaged=sum(r["status"] == STATUS_NOT_ENGAGED for r in rows.values()),
         elapsed_s=elapsed,
+        startup_s=t1 - t0,
+        run_s=t2 - t1,
         engine=engine.description,
     )
     if plots:
@@ -352,26 +482,79 @@ def run_sweep(
     return res
 
 
-def _run_all(engine: Any, todo: list[Point]) -> Iterator[tuple[dict[str, str], dict | None]]:
-    """Results as they complete, with a bounded number of points in flight."""
-    window = max(8, 4 * getattr(engine, "workers", 1))
+def _failure(fut: cf.Future) -> BaseException | None:
+    if fut.cancelled():
+        return cf.CancelledError("the engine cancelled the point")
+    return fut.exception()
+
+
+def _stop(exc: BaseException) -> NoReturn:
+    if isinstance(exc, EngineError):
+        raise exc
+    raise EngineError(f"the workers failed: {type(exc).__name__}: {exc}") from exc
+
+
+def crash_reason(exc: BaseException) -> str:
+    """A lost worker's row reason: what died, and the engine's first sentence on it."""
+    first = str(exc).split(". ")[0].rstrip(".")
+    return f"worker crashed: its process died running this point ({type(exc).__name__}: {first})"
+
+
+def _run_all(engine: Any, todo: list[Point]) -> Iterator[Outcome]:
+    """Results as they complete, with a bounded number of points in flight.
+
+    The bound follows the engine's worker count, asked again as results come in (workers
+    may join a cluster mid-sweep). A point whose worker died gets an error row. When one
+    dead pool process fails every point in flight (``engine.shared_fate``), those points
+    run again one at a time on a fresh pool, so that only the one that kills its worker
+    gets the row. Any other failure of the engine stops the sweep (EngineError).
+    """
     it = iter(todo)
-    pending: set[cf.Future] = set()
-    for p in it:
-        pending.add(engine.submit(p))
-        if len(pending) >= window:
-            break
-    while pending:
-        finished, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-        for fut in sorted(finished, key=id):
+    pending: dict[cf.Future, Point] = {}
+    while True:
+        window = engine.window()
+        while len(pending) < window and (p := next(it, None)) is not None:
+            pending[engine.submit(p)] = p
+        if not pending:
+            return
+        finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+        if engine.shared_fate and any(engine.lost(_failure(f)) for f in finished):
+            cf.wait(pending)  # the others fail with it, or finished just before
+            finished = set(pending)
+        suspects: list[Point] = []
+        for fut in sorted(finished, key=lambda f: pending[f].index):
+            point = pending.pop(fut)
+            exc = _failure(fut)
+            if exc is None:
+                yield fut.result()
+            elif not engine.lost(exc):
+                _stop(exc)
+            elif engine.shared_fate:
+                suspects.append(point)
+            else:
+                yield error_row(engine.study, point, crash_reason(exc)), None
+        if suspects:
+            yield from _isolate(engine, suspects)
+
+
+def _isolate(engine: Any, suspects: list[Point]) -> Iterator[Outcome]:
+    """Run each point alone on a fresh pool; one that kills its worker gets an error row."""
+    engine.restart()
+    for point in suspects:
+        fut = engine.submit(point)
+        cf.wait([fut])
+        exc = _failure(fut)
+        if exc is None:
             yield fut.result()
-        for p in it:
-            pending.add(engine.submit(p))
-            if len(pending) >= window:
-                break
+        elif engine.lost(exc):
+            yield error_row(engine.study, point, crash_reason(exc)), None
+            engine.restart()
+        else:
+            _stop(exc)
 
 
 __all__ = [
+    "EngineError",
     "StudyFileError",
     "SweepError",
     "SweepResult",

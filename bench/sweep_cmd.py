@@ -19,13 +19,21 @@ from rich.progress import (
 from rich.table import Table
 
 from bench.study import SHIPPED, StudyFileError, load
-from bench.sweep import SweepError, SweepResult, default_out, run_sweep, sweep_points
+from bench.sweep import (
+    EngineError,
+    SweepError,
+    SweepResult,
+    default_out,
+    run_sweep,
+    sweep_points,
+)
 from bench.term import error_text
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+EXIT_OK, EXIT_BAD_INPUT, EXIT_ENGINE, EXIT_INTERRUPTED = 0, 2, 3, 130
 EPILOG = f"""Exit codes: {EXIT_OK} every point has its row (points whose simulation failed
-have status 'error' and the reason); {EXIT_BAD_INPUT} bad input (study file, output folder,
-resume mismatch, a missing extra); {EXIT_INTERRUPTED} interrupted (--resume continues)."""
+or whose worker crashed have status 'error' and the reason); {EXIT_BAD_INPUT} bad input
+(study file, output folder, resume mismatch, a missing extra); {EXIT_ENGINE} the workers
+failed (--resume continues); {EXIT_INTERRUPTED} interrupted (--resume continues)."""
 
 console = Console(stderr=True, soft_wrap=True)
 
@@ -52,7 +60,8 @@ def _print_sensitivity(path: Path) -> None:
 
 def _report(res: SweepResult) -> None:
     console.print(
-        f"{res.ran} points run ({res.engine}) in {res.elapsed_s:.1f} s"
+        f"{res.ran} points run ({res.engine}) in {res.elapsed_s:.1f} s "
+        f"(start-up {res.startup_s:.1f} s)"
         + (f", {res.skipped} already done" if res.skipped else "")
         + f"; {res.total} in the table: {res.results}"
     )
@@ -82,7 +91,8 @@ def register(app: typer.Typer) -> None:
         ],
         out: Annotated[
             Path | None,
-            typer.Option("--out", help="Output folder [default: ./sweeps/<study name>/]."),
+            # "\\[": a literal bracket; rich reads "[default: ...]" as markup and drops it.
+            typer.Option("--out", help="Output folder \\[default: ./sweeps/<study name>/]."),
         ] = None,
         workers: Annotated[
             int | None,
@@ -90,7 +100,7 @@ def register(app: typer.Typer) -> None:
                 "--workers",
                 min=1,
                 help="Worker processes (local pool, or the LocalCluster with --dask) "
-                "[default: all local cores]. 1 runs the points in this process.",
+                "\\[default: all local cores]. 1 runs the points in this process.",
             ),
         ] = None,
         dask: Annotated[
@@ -179,6 +189,11 @@ def register(app: typer.Typer) -> None:
                     on_progress=progressed,
                     on_start=started,
                 )
+            except EngineError as exc:
+                bar.stop()
+                console.print(error_text(str(exc)))
+                console.print("the points done are in the table; run again with --resume")
+                raise typer.Exit(EXIT_ENGINE) from None
             except (StudyFileError, SweepError, RuntimeError) as exc:
                 bar.stop()
                 _fail(str(exc))

@@ -3,17 +3,21 @@
 ``--scheduler ADDRESS`` connects to a running scheduler; ``--dask`` starts a LocalCluster
 of ``--workers`` processes (one thread each: the kernel holds the GIL). A worker plugin
 parses the study and loads the compiled kernel once per worker, when the worker joins,
-not once per point; each task is then one point by index. The client writes the rows,
-so the table is the same as a local run's.
+not once per point; each task is then one point by index, under the study's fingerprint.
+Each sweep registers a plugin of its own and a worker keeps every study by fingerprint,
+so concurrent sweeps of different studies share a cluster without mixing their points.
+The client writes the rows, so the table is the same as a local run's.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import time
+import uuid
 from typing import Any
 
 from bench.study import Point, Study
-from bench.sweep import SweepError, init_worker, run_indexed
+from bench.sweep import EngineError, SweepError, in_flight, init_worker, run_indexed
 
 INSTALL_HINT = 'pip install "harpoon-bench[dask]"'
 PLUGIN_NAME = "harpoon-bench-sweep"
@@ -39,27 +43,40 @@ class StudyPlugin(_PluginBase):
 
     name = PLUGIN_NAME
 
-    def __init__(self, text: str, source: str) -> None:
+    def __init__(self, text: str, source: str, key: str) -> None:
         self.text = text
         self.source = source
+        self.key = key
 
     def setup(self, worker: Any) -> None:
-        """Parse the study and warm the kernel in the worker's process."""
-        init_worker(self.text, self.source)
+        """Parse the study (kept under its fingerprint) and warm the kernel, once."""
+        init_worker(self.text, self.source, self.key)
 
     def teardown(self, worker: Any) -> None:
-        """Nothing to release."""
+        """Nothing to release: the worker keeps the study (another sweep may run it)."""
 
 
 class DaskEngine:
     """Points as Dask tasks, on a given scheduler or a LocalCluster started here."""
 
+    # A lost worker is Dask's to attribute: it retries a task whose worker died on others
+    # and gives up (KilledWorker) only on the task that kept killing them.
+    shared_fate = False
+    # How often to ask the scheduler how many workers it has (for the in-flight window).
+    RECOUNT_S = 0.5
+    # How long a LocalCluster's workers may take to start (a cold kernel cache compiles).
+    START_S = 600.0
+
     def __init__(self, study: Study, scheduler: str | None, workers: int) -> None:
         distributed = _distributed()
+        self._killed = distributed.KilledWorker
+        self.study = study
+        self.key = study.fingerprint()
         self._cluster: Any = None
+        self._n = max(1, workers)
         if scheduler is None:
             self._cluster = distributed.LocalCluster(
-                n_workers=max(1, workers),
+                n_workers=self._n,
                 threads_per_worker=1,
                 processes=True,
                 dashboard_address=None,
@@ -72,8 +89,12 @@ class DaskEngine:
         except OSError as exc:
             self._close_cluster()
             raise SweepError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+        # One plugin per sweep: closing this sweep must not unregister another's.
+        self._plugin = f"{PLUGIN_NAME}-{self.key}-{uuid.uuid4().hex[:8]}"
         try:
-            self._client.register_plugin(StudyPlugin(study.text, study.source), name=PLUGIN_NAME)
+            self._client.register_plugin(
+                StudyPlugin(study.text, study.source, self.key), name=self._plugin
+            )
         except Exception as exc:
             self.close()
             raise SweepError(
@@ -82,13 +103,41 @@ class DaskEngine:
             ) from None
         info = self._client.scheduler_info()
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
+        self._counted = time.monotonic()
         self._executor = self._client.get_executor(pure=False)
         where = "LocalCluster" if scheduler is None else scheduler
         self.description = f"Dask {where}, {len(info['workers'])} workers"
 
+    def wait_ready(self) -> None:
+        """Return once the LocalCluster's workers are up (each prepared as it joined)."""
+        if self._cluster is None:
+            return
+        try:
+            self._client.wait_for_workers(self._n, timeout=self.START_S)
+        except TimeoutError:
+            have = len(self._client.scheduler_info()["workers"])
+            raise EngineError(
+                f"the LocalCluster has {have} of {self._n} workers after {self.START_S:.0f} s"
+            ) from None
+
+    def window(self) -> int:
+        """Points to keep in flight, for the workers the scheduler has now."""
+        now = time.monotonic()
+        if now - self._counted >= self.RECOUNT_S:
+            self._counted = now
+            try:
+                self.workers = max(1, sum(self._client.nthreads().values()))
+            except Exception:  # keep the last count; a lost scheduler shows in the points
+                pass
+        return in_flight(self.workers)
+
     def submit(self, point: Point) -> cf.Future:
         """Start one point on the cluster."""
-        return self._executor.submit(run_indexed, point.index, point.values)
+        return self._executor.submit(run_indexed, self.key, point.index, point.values)
+
+    def lost(self, exc: BaseException | None) -> bool:
+        """Whether a point's failure is Dask giving up on it: it killed its workers."""
+        return isinstance(exc, self._killed)
 
     def _close_cluster(self) -> None:
         if self._cluster is not None:
@@ -102,7 +151,7 @@ class DaskEngine:
             if self._cluster is None:
                 # A shared cluster: workers that join later need not load this study.
                 try:
-                    client.unregister_worker_plugin(PLUGIN_NAME)
+                    client.unregister_worker_plugin(self._plugin)
                 except Exception:  # the scheduler may be gone already
                     pass
             client.close()

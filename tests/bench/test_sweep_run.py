@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import csv
+import functools
 import json
 import sys
 from pathlib import Path
@@ -11,9 +13,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import bench.sweep as sweep
+import bench.sweep_cmd as sweep_cmd
 from bench.cli import app
-from bench.study import Study, load, parse
-from bench.sweep import SweepError, columns, run_sweep
+from bench.study import SHIPPED, Point, Study, load, parse
+from bench.sweep import EngineError, LocalEngine, SweepError, columns, run_sweep
+
+from . import sweep_hooks
 
 runner = CliRunner()
 
@@ -130,12 +136,117 @@ def test_resume_runs_only_the_missing_points(tmp_path: Path) -> None:
         run_sweep(other, out, workers=1, plots=False, resume=True)
 
 
-def test_two_processes_give_the_same_table_as_one(tmp_path: Path) -> None:
+def test_two_processes_give_the_same_table_as_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     study = parse(TINY, "tiny.toml")
     one = run_sweep(study, tmp_path / "one", workers=1, plots=False)
+    log = tmp_path / "workers.log"
+    monkeypatch.setenv(sweep_hooks.LOG_ENV, str(log))
+    monkeypatch.setattr(LocalEngine, "initializer", staticmethod(sweep_hooks.pool_initializer))
     two = run_sweep(study, tmp_path / "two", workers=2, plots=False)
     assert two.engine == "2 local processes"
     assert two.results.read_text() == one.results.read_text()
+    # Each process was prepared, and loaded the kernel, once; not once per point.
+    lines = sweep_hooks.read_log(log)
+    pids = {what: sorted(ln[1] for ln in lines if ln[0] == what) for what in ("init", "warm")}
+    assert len(pids["init"]) == 2 and len(set(pids["init"])) == 2
+    assert pids["warm"] == pids["init"]
+    points = [ln for ln in lines if ln[0] == "point"]
+    assert sorted(int(ln[2]) for ln in points) == list(range(6))
+    assert {ln[1] for ln in points} <= set(pids["init"])
+
+
+def test_a_study_is_prepared_once_per_process_and_kept_by_fingerprint(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(sweep, "_STUDIES", {})
+    monkeypatch.setattr(sweep, "_STATS", {"prepared": 0, "warmed": 0, "points": 0})
+    warmed: list[int] = []
+    monkeypatch.setattr(sweep, "warm_kernel", lambda: warmed.append(1))
+    a, b = parse(TINY, "a.toml"), parse(TINY.replace("motor_rpm = 1500", "motor_rpm = 2000"), "b")
+    assert sweep.init_worker(a.text, a.source) == a.fingerprint()
+    assert sweep.init_worker(a.text, a.source, a.fingerprint()) == a.fingerprint()
+    assert sweep.init_worker(b.text, b.source, b.fingerprint()) == b.fingerprint()
+    assert sweep.worker_stats()["studies"] == sorted([a.fingerprint(), b.fingerprint()])
+    assert (sweep.worker_stats()["prepared"], len(warmed)) == (2, 1)
+    # Each point runs under its own study, whichever was prepared last.
+    row_a, _ = sweep.run_indexed(a.fingerprint(), 0, a.points()[0].values)
+    row_b, _ = sweep.run_indexed(b.fingerprint(), 0, b.points()[0].values)
+    assert row_a["engaging_time_s"] != row_b["engaging_time_s"]
+    with pytest.raises(EngineError, match="not prepared for study 0123"):
+        sweep.run_indexed("0123", 0, a.points()[0].values)
+    with pytest.raises(EngineError, match="same harpoon-bench version"):
+        sweep.init_worker(a.text, a.source, "0123456789abcdef")
+
+
+def test_a_point_that_kills_its_pool_worker_gets_an_error_row(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    study = parse(TINY.replace('channels = ["t_halfshaft"]', ""), "tiny.toml")
+    local = read(run_sweep(study, tmp_path / "local", workers=1, plots=False).results)
+    monkeypatch.setenv(sweep_hooks.CRASH_ENV, "2")
+    monkeypatch.setattr(LocalEngine, "initializer", staticmethod(sweep_hooks.pool_initializer))
+    # A pool of one process: the crash fails every point in flight with it.
+    monkeypatch.setattr(sweep, "LocalEngine", functools.partial(LocalEngine, in_process=False))
+    res = run_sweep(study, tmp_path / "pool", workers=1, plots=False)
+    rows = read(res.results)
+    assert (res.ran, res.errors) == (6, 1)
+    assert rows[2]["status"] == "error" and rows[2]["torque_peak_nm"] == ""
+    assert rows[2]["reason"].startswith("worker crashed: its process died running this point")
+    assert "BrokenProcessPool" in rows[2]["reason"]
+    # The points in flight with it ran again, alone, and the sweep went on.
+    assert rows[:2] + rows[3:] == local[:2] + local[3:]
+
+
+class _Instant:
+    """An engine whose points finish at once; its window grows as workers 'join'."""
+
+    shared_fate = False
+
+    def __init__(self, windows: list[int]) -> None:
+        self.windows = windows
+        self.current = 0
+        self.in_flight = 0
+        self.seen: list[tuple[int, int]] = []  # (window, points in flight) at each submit
+
+    def window(self) -> int:
+        self.current = self.windows.pop(0) if len(self.windows) > 1 else self.windows[0]
+        return self.current
+
+    def submit(self, point: Point) -> cf.Future:
+        self.in_flight += 1
+        self.seen.append((self.current, self.in_flight))
+        fut: cf.Future = cf.Future()
+        fut.set_result(({"point": str(point.index)}, None))
+        return fut
+
+    def lost(self, exc: BaseException | None) -> bool:
+        return False
+
+
+def test_the_in_flight_window_follows_the_worker_count() -> None:
+    engine = _Instant([2, 2, 5])
+    done = []
+    for row, _ in sweep._run_all(engine, [Point(i, ()) for i in range(20)]):
+        done.append(int(row["point"]))
+        engine.in_flight -= 1
+    assert sorted(done) == list(range(20))
+    # Asked again as results come in: 2 points in flight while it said 2, then 5.
+    peak = {w: max(n for ww, n in engine.seen if ww == w) for w, _ in engine.seen}
+    assert peak == {2: 2, 5: 5}
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_study_runs(name: str) -> None:
+    study = load(name)
+    points = study.points()
+    for point in {points[0].index: points[0], points[-1].index: points[-1]}.values():
+        row, _ = sweep.run_point(study, point)
+        assert list(row) and set(row) == set(columns(study)), name
+        assert row["status"] in ("ok", "not engaged"), (name, point, row["reason"])
+        if row["status"] == "ok":
+            assert all(row[m] != "" for m in study.spec.outputs.metrics), (name, row)
 
 
 def test_cli_sweep_runs_and_reports(tmp_path: Path) -> None:
@@ -176,3 +287,50 @@ def test_without_dask_the_message_says_what_to_install(
             run_sweep(parse(TINY, "tiny.toml"), tmp_path / "out", dask=True, plots=False)
     finally:
         sys.modules.pop("bench.sweep_dask", None)
+
+
+def test_cli_sweep_interrupted_exits_130_and_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    reference = run_sweep(parse(TINY, str(path)), tmp_path / "ref", workers=1, plots=False)
+
+    def ctrl_c_after_two(*args, on_progress, **kw):  # type: ignore[no-untyped-def]
+        def progressed(done: int, todo: int, errors: int) -> None:
+            on_progress(done, todo, errors)
+            if done == 2:
+                raise KeyboardInterrupt
+
+        return run_sweep(*args, on_progress=progressed, **kw)
+
+    out = tmp_path / "out"
+    args = ["sweep", str(path), "--out", str(out), "--workers", "1", "--no-plots"]
+    with monkeypatch.context() as m:
+        m.setattr(sweep_cmd, "run_sweep", ctrl_c_after_two)
+        res = runner.invoke(app, args)
+    assert res.exit_code == 130 and "--resume" in res.output, res.output
+    assert [r["point"] for r in read(out / "results.csv")] == ["0", "1"]
+    res = runner.invoke(app, [*args, "--resume"])
+    assert res.exit_code == 0 and "2 already done" in res.output, res.output
+    assert (out / "results.csv").read_text() == reference.results.read_text()
+
+
+def test_cli_sweep_stops_with_exit_3_when_a_worker_lacks_the_study(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    monkeypatch.setattr(sweep, "_STUDIES", {})
+    monkeypatch.setattr(LocalEngine, "initializer", staticmethod(lambda text, source: None))
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "1"])
+    assert res.exit_code == 3, res.output
+    assert "not prepared for study" in res.output and "--resume" in res.output
+
+
+def test_cli_sweep_help_shows_the_defaults() -> None:
+    res = runner.invoke(app, ["sweep", "--help"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0
+    assert "Output folder [default: ./sweeps/<study name>/]." in res.output
+    assert "[default: all local cores]" in res.output
+    assert "3 the workers failed" in " ".join(res.output.split())

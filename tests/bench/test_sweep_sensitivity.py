@@ -8,7 +8,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from bench.cli import app
 from bench.study import StudyFileError, parse
 from bench.sweep import format_value, run_sweep
 from bench.sweep_sensitivity import (
@@ -105,3 +107,16 @@ def test_without_salib_the_message_says_what_to_install(monkeypatch: pytest.Monk
     monkeypatch.setitem(sys.modules, "SALib", None)
     with pytest.raises(SensitivityUnavailable, match=r"harpoon-bench\[sensitivity\]"):
         require_salib()
+
+
+def test_cli_sweep_sensitivity_prints_and_writes_the_indices(tmp_path: Path) -> None:
+    path = tmp_path / "sobol.toml"
+    path.write_text(study(2, TWO).text, encoding="utf-8")
+    out = tmp_path / "out"
+    args = ["sweep", str(path), "--out", str(out), "--workers", "1", "--sensitivity"]
+    res = CliRunner().invoke(app, [*args, "--no-plots"], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "8 points run" in res.output and "Sobol indices" in res.output
+    assert "rig.k_sensor" in res.output and "0.000 ± 0.000" in res.output
+    with (out / "sensitivity.csv").open(newline="") as f:
+        assert {r["factor"] for r in csv.DictReader(f)} == {"control.dspeed_rpm", "rig.k_sensor"}
