@@ -101,16 +101,16 @@ def fit_cmd(
     order: Order = 1,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Calibration file to write [default: ./<points>.cal.json]."),
+        typer.Option("--out", help="Calibration file to write \\[default: ./<points>.cal.json]."),
     ] = None,
     no_write: NoWrite = False,
     sensor_id: SensorId = "torque-sensor",
     operator: Annotated[
-        str | None, typer.Option("--operator", help="Who calibrated [default: $USER].")
+        str | None, typer.Option("--operator", help="Who calibrated \\[default: $USER].")
     ] = None,
     date: Annotated[
         str | None,
-        typer.Option("--date", help="When the points were taken (ISO 8601) [default: now]."),
+        typer.Option("--date", help="When the points were taken (ISO 8601) \\[default: now]."),
     ] = None,
     bar_length_m: Annotated[
         float, typer.Option("--bar-length-m", help="Bar length L where the file has none (m).")
@@ -248,7 +248,7 @@ def check_cmd(
 def settle_cmd(
     samples_csv: Annotated[Path, typer.Argument(help="Raw samples: columns t_s, voltage_v.")],
     marks_csv: Annotated[
-        Path, typer.Argument(help="Operator marks: t_s, mass_kg or torque_nm, [series].")
+        Path, typer.Argument(help="Operator marks: t_s, mass_kg or torque_nm, \\[series].")
     ],
     out: Annotated[
         Path, typer.Option("--out", help="Points CSV to write (input of calibrate fit).")
@@ -439,14 +439,14 @@ def live_cmd(
         Path | None,
         typer.Option(
             "--out",
-            help="Calibration file to write [default: ./<sensor-id>-<date>-<time>.cal.json].",
+            help="Calibration file to write \\[default: ./<sensor-id>-<date>-<time>.cal.json].",
             show_default=False,
         ),
     ] = None,
     no_write: NoWrite = False,
     sensor_id: SensorId = "torque-sensor",
     operator_name: Annotated[
-        str | None, typer.Option("--operator-name", help="Who calibrated [default: $USER].")
+        str | None, typer.Option("--operator-name", help="Who calibrated \\[default: $USER].")
     ] = None,
     as_json: AsJson = False,
 ) -> None:

@@ -66,7 +66,7 @@ def register(app: typer.Typer) -> None:
             Path | None,
             typer.Option(
                 "--params",
-                help="Model parameters (TOML) [default: the model's defaults]. Never read "
+                help="Model parameters (TOML) \\[default: the model's defaults]. Never read "
                 "from the recording: a simulated rig's own parameters are its truth.",
             ),
         ] = None,
@@ -139,7 +139,7 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option(
                 "--max-lag-ms",
-                help="Largest shift of the model onto the test [default: the time the speed "
+                help="Largest shift of the model onto the test \\[default: the time the speed "
                 "difference takes to turn one tooth pitch].",
                 show_default=False,
             ),

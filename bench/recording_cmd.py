@@ -262,7 +262,7 @@ def recover_cmd(
     run: RunArg,
     out: Annotated[
         Path | None,
-        typer.Option("-o", "--out", help="Output file [default: RUN.recovered.mcap]."),
+        typer.Option("-o", "--out", help="Output file \\[default: RUN.recovered.mcap]."),
     ] = None,
     force: Annotated[
         bool, typer.Option("--force", help="Replace the output if it exists.")
