@@ -231,4 +231,5 @@ def test_csv_beside_the_recording_holds_every_row(tmp_path: Path) -> None:
     assert len(lines) == 3
     rec = read(res.recording)  # type: ignore[arg-type]
     peaks = [r.values["torque_peak_nm"] for r in rec.results]
-    assert np.allclose(peaks, [float(x.split(",")[5]) for x in lines[1:]], rtol=1e-5)
+    col = lines[0].split(",").index("torque_peak_nm")  # by name: columns may be added
+    assert np.allclose(peaks, [float(x.split(",")[col]) for x in lines[1:]], rtol=1e-5)
