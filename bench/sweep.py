@@ -2,13 +2,15 @@
 
 The points go to a pool of worker processes on this machine (``ProcessPoolExecutor``)
 or to a Dask cluster (``bench.sweep_dask``); either way each worker parses the study
-once and loads the compiled kernel once, then runs points by index. Each task names its
-study by fingerprint, and a worker keeps every study it was prepared for under that key,
-so sweeps of different studies can share one cluster. Rows are appended to
-``results.csv`` as they come back, so a killed sweep keeps what it finished, and the file
-is rewritten sorted by point index at the end: a local run and a Dask run of the same
-study give the same file. A point whose simulation raises, or whose worker process dies,
-gets a row with status ``error`` and the reason; the sweep goes on.
+once and loads the compiled kernel once, then runs points by index, several a task (a
+batch sized from the measured work per point, about 0.25 s of work: BatchSizer). Each
+task names its study by fingerprint, and a worker keeps every study it was prepared for
+under that key, so sweeps of different studies can share one cluster. Rows are appended
+to ``results.csv`` as each task comes back, so a killed sweep keeps what it finished,
+and the file is rewritten sorted by point index at the end: a local run and a Dask run
+of the same study give the same file. A point whose simulation raises, or whose worker
+process dies, gets a row with status ``error`` and the reason; the sweep goes on (the
+points of a task whose worker died run again one a task, to find the one that killed it).
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from bench.study import Point, Study, StudyFileError, parse
 
 # What a point gives back: its row, and the channels kept (None if none).
 Outcome = tuple[dict[str, str], dict | None]
+# What a task gives back: its points' outcomes in order, and the seconds its worker took.
+BatchOutcome = tuple[list[Outcome], float]
 
 RESULTS = "results.csv"
 MANIFEST = "sweep.json"
@@ -51,10 +55,16 @@ class EngineError(RuntimeError):
 
 
 # The studies this process was prepared for, by fingerprint (init_worker), and what it
-# did: studies parsed, kernel warm-ups, points run (worker_stats).
+# did: studies parsed, kernel warm-ups, points and tasks run (worker_stats).
 _STUDIES: dict[str, Study] = {}
-_STATS = {"prepared": 0, "warmed": 0, "points": 0}
+_STATS = {"prepared": 0, "warmed": 0, "points": 0, "tasks": 0}
 READY_PAUSE_S = 0.01
+
+# Batches: a task aims at this much work; the sizes leave at least BATCHES_PER_WORKER
+# batches per worker of the points not yet sent, and never exceed MAX_BATCH points.
+TASK_TARGET_S = 0.25
+BATCHES_PER_WORKER = 4
+MAX_BATCH = 1000
 
 
 def warm_kernel() -> None:
@@ -100,11 +110,20 @@ def _prepared(key: str) -> Study:
     return study
 
 
-def run_indexed(key: str, index: int, values: tuple[Any, ...]) -> Outcome:
-    """Run one point of the study with fingerprint ``key`` (prepared by init_worker)."""
+def run_batch(key: str, points: list[tuple[int, tuple[Any, ...]]]) -> BatchOutcome:
+    """Run points (index, values) of the study with fingerprint ``key`` (init_worker).
+
+    Each point's outcome is run_point's (a point whose simulation raises gets its error
+    row; the others run); also the seconds the points took here, for the batch sizes.
+    """
     study = _prepared(key)
-    _STATS["points"] += 1
-    return run_point(study, Point(index, values))
+    _STATS["tasks"] += 1
+    t0 = time.perf_counter()
+    outcomes = []
+    for index, values in points:
+        _STATS["points"] += 1
+        outcomes.append(run_point(study, Point(index, values)))
+    return outcomes, time.perf_counter() - t0
 
 
 def worker_ready(key: str) -> int:
@@ -115,13 +134,51 @@ def worker_ready(key: str) -> int:
 
 
 def worker_stats() -> dict[str, Any]:
-    """This process's studies (fingerprints) and counts: prepared, warmed, points."""
+    """This process's studies (fingerprints) and counts: prepared, warmed, points, tasks."""
     return {"pid": os.getpid(), "studies": sorted(_STUDIES), **_STATS}
 
 
 def in_flight(workers: int) -> int:
-    """Points kept in flight for this many workers (a million-point study queues few)."""
+    """Tasks kept in flight for this many workers (a million-point study queues few)."""
     return max(8, 4 * workers)
+
+
+class BatchSizer:
+    """How many points the next task runs.
+
+    ``fixed`` (--batch): that many. Otherwise one point a task until a task has come
+    back, then as many as take TASK_TARGET_S of work at the work per point measured on
+    the workers (a running mean, half weight to the latest task), capped so that the
+    points not yet sent still make BATCHES_PER_WORKER batches per worker (the last
+    tasks get smaller, so the workers finish together) and at MAX_BATCH.
+    """
+
+    def __init__(self, fixed: int | None = None, target_s: float = TASK_TARGET_S) -> None:
+        self.fixed = fixed
+        self.target_s = target_s
+        self.per_point_s: float | None = None
+        self.tasks = 0
+        self.largest = 0
+
+    def measured(self, points: int, work_s: float) -> None:
+        """A task came back: its points took work_s on its worker."""
+        if points > 0:
+            x = max(work_s, 0.0) / points
+            self.per_point_s = x if self.per_point_s is None else 0.5 * (self.per_point_s + x)
+
+    def size(self, remaining: int, workers: int) -> int:
+        """The next task's points, with ``remaining`` not yet sent (counted as sent)."""
+        if self.fixed is not None:
+            n = self.fixed
+        elif self.per_point_s is None:
+            n = 1
+        else:
+            want = round(self.target_s / max(self.per_point_s, 1e-9))
+            n = min(want, remaining // (BATCHES_PER_WORKER * max(1, workers)), MAX_BATCH)
+        n = max(1, min(n, remaining))
+        self.tasks += 1
+        self.largest = max(self.largest, n)
+        return n
 
 
 def columns(study: Study) -> list[str]:
@@ -244,12 +301,15 @@ class LocalEngine:
     initializer: Callable[..., Any] = staticmethod(init_worker)
     # A dead pool process fails every point in flight: _run_all finds the one that killed it.
     shared_fate = True
+    # Several points a task (on the pool; this process runs one at a time).
+    batching = True
 
     def __init__(self, study: Study, workers: int, in_process: bool | None = None) -> None:
         self.study = study
         self.key = study.fingerprint()
         self.workers = max(1, workers)
         self._in_process = self.workers == 1 if in_process is None else in_process
+        self.batching = not self._in_process
         self._pool: cf.ProcessPoolExecutor | None = None
         if self._in_process:
             type(self).initializer(study.text, study.source)
@@ -288,24 +348,25 @@ class LocalEngine:
             ) from None
 
     def window(self) -> int:
-        """Points to keep in flight."""
+        """Tasks to keep in flight."""
         return in_flight(self.workers)
 
-    def submit(self, point: Point) -> cf.Future:
-        """Start one point; the future's result is run_point's."""
+    def submit(self, batch: list[Point]) -> cf.Future:
+        """Start a task of these points; the future's result is run_batch's."""
         fut: cf.Future
+        args = (self.key, [(p.index, p.values) for p in batch])
         if not self._in_process:
             if self._pool is None:  # after a crash (restart), started when next needed
                 self.wait_ready()
             assert self._pool is not None
             try:
-                return self._pool.submit(run_indexed, self.key, point.index, point.values)
-            except BrokenProcessPool as exc:  # broke since the last result: as a lost point
+                return self._pool.submit(run_batch, *args)
+            except BrokenProcessPool as exc:  # broke since the last result: as a lost task
                 fut = cf.Future()
                 fut.set_exception(exc)
                 return fut
         fut = cf.Future()
-        fut.set_result(run_indexed(self.key, point.index, point.values))
+        fut.set_result(run_batch(*args))
         return fut
 
     def lost(self, exc: BaseException | None) -> bool:
@@ -337,6 +398,8 @@ class SweepResult:
     elapsed_s: float
     startup_s: float = 0.0  # starting and preparing the workers, before the first point
     run_s: float = 0.0  # from the first point submitted to the last result
+    tasks: int = 0  # tasks sent (batches; not counting the reruns after a crash)
+    batch_max: int = 0  # the most points in one task
     plots: list[Path] = field(default_factory=list)
     sensitivity: Path | None = None
     engine: str = ""
@@ -409,10 +472,13 @@ def run_sweep(
     plots: bool = True,
     on_progress: Callable[[int, int, int], None] | None = None,
     on_start: Callable[[int, int, str], None] | None = None,
+    batch: int | None = None,
 ) -> SweepResult:
     """Run every point of the study not yet in the table, then sort, plot, analyse.
 
-    on_start(total, to_run, engine) once; on_progress(done, to_run, errors) per point.
+    on_start(total, to_run, engine) once; on_progress(done, to_run, errors) per point,
+    once its row is written (a task's rows are written together when it comes back).
+    batch: points per task (default: BatchSizer's); this process runs one at a time.
     """
     out = out or default_out(study)
     points = sweep_points(study, sensitivity)
@@ -434,7 +500,8 @@ def run_sweep(
     cols = columns(study)
     results = out / RESULTS
     rows = dict(done)
-    errors = 0
+    sizer = BatchSizer(batch if engine.batching else 1)
+    k = errors = 0
     t1 = t2 = time.perf_counter()
     try:
         engine.wait_ready()
@@ -442,17 +509,20 @@ def run_sweep(
         if on_start is not None:
             on_start(len(points), len(todo), engine.description)
         with results.open("a", newline="", encoding="utf-8") as f:
-            for k, (row, channels) in enumerate(_run_all(engine, todo), start=1):
-                f.write(_line(cols, row))
+            for outcomes in _run_all(engine, todo, sizer):
+                for row, channels in outcomes:
+                    f.write(_line(cols, row))
+                    idx = int(row["point"])
+                    rows[idx] = row
+                    if channels is not None:
+                        (out / "channels").mkdir(exist_ok=True)
+                        np.savez_compressed(out / "channels" / f"point-{idx:06d}.npz", **channels)
                 f.flush()
-                idx = int(row["point"])
-                rows[idx] = row
-                if channels is not None:
-                    (out / "channels").mkdir(exist_ok=True)
-                    np.savez_compressed(out / "channels" / f"point-{idx:06d}.npz", **channels)
-                errors += row["status"] == STATUS_ERROR
-                if on_progress is not None:
-                    on_progress(k, len(todo), errors)
+                for row, _ in outcomes:
+                    k += 1
+                    errors += row["status"] == STATUS_ERROR
+                    if on_progress is not None:
+                        on_progress(k, len(todo), errors)
         t2 = time.perf_counter()
     finally:
         engine.close()
@@ -469,6 +539,8 @@ def run_sweep(
         elapsed_s=elapsed,
         startup_s=t1 - t0,
         run_s=t2 - t1,
+        tasks=sizer.tasks,
+        batch_max=sizer.largest,
         engine=engine.description,
     )
     if plots:
@@ -500,21 +572,26 @@ def crash_reason(exc: BaseException) -> str:
     return f"worker crashed: its process died running this point ({type(exc).__name__}: {first})"
 
 
-def _run_all(engine: Any, todo: list[Point]) -> Iterator[Outcome]:
-    """Results as they complete, with a bounded number of points in flight.
+def _run_all(engine: Any, todo: list[Point], sizer: BatchSizer) -> Iterator[list[Outcome]]:
+    """Each task's outcomes as it completes, with a bounded number of tasks in flight.
 
     The bound follows the engine's worker count, asked again as results come in (workers
-    may join a cluster mid-sweep). A point whose worker died gets an error row. When one
-    dead pool process fails every point in flight (``engine.shared_fate``), those points
-    run again one at a time on a fresh pool, so that only the one that kills its worker
-    gets the row. Any other failure of the engine stops the sweep (EngineError).
+    may join a cluster mid-sweep); the sizer sizes each task from the work measured so
+    far. A task whose worker died is a lost batch: its points run again one a task (on a
+    fresh pool, one at a time), so that only the point that kills its worker gets the
+    error row. When one dead pool process fails every task in flight
+    (``engine.shared_fate``), all of their points run again that way. Any other failure
+    of the engine stops the sweep (EngineError).
     """
-    it = iter(todo)
-    pending: dict[cf.Future, Point] = {}
+    sent = 0
+    pending: dict[cf.Future, list[Point]] = {}
     while True:
         window = engine.window()
-        while len(pending) < window and (p := next(it, None)) is not None:
-            pending[engine.submit(p)] = p
+        while len(pending) < window and sent < len(todo):
+            n = sizer.size(len(todo) - sent, engine.workers)
+            batch = todo[sent : sent + n]
+            sent += n
+            pending[engine.submit(batch)] = batch
         if not pending:
             return
         finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
@@ -522,38 +599,41 @@ def _run_all(engine: Any, todo: list[Point]) -> Iterator[Outcome]:
             cf.wait(pending)  # the others fail with it, or finished just before
             finished = set(pending)
         suspects: list[Point] = []
-        for fut in sorted(finished, key=lambda f: pending[f].index):
-            point = pending.pop(fut)
+        for fut in sorted(finished, key=lambda f: pending[f][0].index):
+            batch = pending.pop(fut)
             exc = _failure(fut)
             if exc is None:
-                yield fut.result()
+                outcomes, work_s = fut.result()
+                sizer.measured(len(batch), work_s)
+                yield outcomes
             elif not engine.lost(exc):
                 _stop(exc)
-            elif engine.shared_fate:
-                suspects.append(point)
+            elif engine.shared_fate or len(batch) > 1:
+                suspects.extend(batch)
             else:
-                yield error_row(engine.study, point, crash_reason(exc)), None
+                yield [(error_row(engine.study, batch[0], crash_reason(exc)), None)]
         if suspects:
             yield from _isolate(engine, suspects)
 
 
-def _isolate(engine: Any, suspects: list[Point]) -> Iterator[Outcome]:
-    """Run each point alone on a fresh pool; one that kills its worker gets an error row."""
+def _isolate(engine: Any, suspects: list[Point]) -> Iterator[list[Outcome]]:
+    """Run each point alone (a fresh pool); one that kills its worker gets an error row."""
     engine.restart()
     for point in suspects:
-        fut = engine.submit(point)
+        fut = engine.submit([point])
         cf.wait([fut])
         exc = _failure(fut)
         if exc is None:
-            yield fut.result()
+            yield fut.result()[0]
         elif engine.lost(exc):
-            yield error_row(engine.study, point, crash_reason(exc)), None
+            yield [(error_row(engine.study, point, crash_reason(exc)), None)]
             engine.restart()
         else:
             _stop(exc)
 
 
 __all__ = [
+    "BatchSizer",
     "EngineError",
     "StudyFileError",
     "SweepError",

@@ -59,8 +59,9 @@ def _print_sensitivity(path: Path) -> None:
 
 
 def _report(res: SweepResult) -> None:
+    tasks = f", {res.tasks} tasks of up to {res.batch_max} points" if res.batch_max > 1 else ""
     console.print(
-        f"{res.ran} points run ({res.engine}) in {res.elapsed_s:.1f} s "
+        f"{res.ran} points run ({res.engine}{tasks}) in {res.elapsed_s:.1f} s "
         f"(start-up {res.startup_s:.1f} s)"
         + (f", {res.skipped} already done" if res.skipped else "")
         + f"; {res.total} in the table: {res.results}"
@@ -112,6 +113,16 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--scheduler",
                 help="Run on the Dask cluster of this scheduler (e.g. tcp://10.0.0.5:8786).",
+            ),
+        ] = None,
+        batch: Annotated[
+            int | None,
+            typer.Option(
+                "--batch",
+                min=1,
+                help="Points per task on the local pool or Dask \\[default: as many as take "
+                "about 0.25 s, from the work measured per point; fewer near the end].",
+                show_default=False,
             ),
         ] = None,
         resume: Annotated[
@@ -188,6 +199,7 @@ def register(app: typer.Typer) -> None:
                     plots=plots,
                     on_progress=progressed,
                     on_start=started,
+                    batch=batch,
                 )
             except EngineError as exc:
                 bar.stop()

@@ -3,7 +3,9 @@
 ``--scheduler ADDRESS`` connects to a running scheduler; ``--dask`` starts a LocalCluster
 of ``--workers`` processes (one thread each: the kernel holds the GIL). A worker plugin
 parses the study and loads the compiled kernel once per worker, when the worker joins,
-not once per point; each task is then one point by index, under the study's fingerprint.
+not once per point; each task is then a batch of points by index (sized by the sweep to
+about 0.25 s of work: a Dask task costs the client and scheduler milliseconds), under the
+study's fingerprint.
 Each sweep registers a plugin of its own and a worker keeps every study by fingerprint,
 so concurrent sweeps of different studies share a cluster without mixing their points.
 The client writes the rows, so the table is the same as a local run's.
@@ -17,7 +19,7 @@ import uuid
 from typing import Any
 
 from bench.study import Point, Study
-from bench.sweep import EngineError, SweepError, in_flight, init_worker, run_indexed
+from bench.sweep import EngineError, SweepError, in_flight, init_worker, run_batch
 
 INSTALL_HINT = 'pip install "harpoon-bench[dask]"'
 PLUGIN_NAME = "harpoon-bench-sweep"
@@ -60,8 +62,10 @@ class DaskEngine:
     """Points as Dask tasks, on a given scheduler or a LocalCluster started here."""
 
     # A lost worker is Dask's to attribute: it retries a task whose worker died on others
-    # and gives up (KilledWorker) only on the task that kept killing them.
+    # and gives up (KilledWorker) only on the task that kept killing them; a lost batch's
+    # points run again one a task, to find the one.
     shared_fate = False
+    batching = True
     # How often to ask the scheduler how many workers it has (for the in-flight window).
     RECOUNT_S = 0.5
     # How long a LocalCluster's workers may take to start (a cold kernel cache compiles).
@@ -121,7 +125,7 @@ class DaskEngine:
             ) from None
 
     def window(self) -> int:
-        """Points to keep in flight, for the workers the scheduler has now."""
+        """Tasks to keep in flight, for the workers the scheduler has now."""
         now = time.monotonic()
         if now - self._counted >= self.RECOUNT_S:
             self._counted = now
@@ -131,13 +135,16 @@ class DaskEngine:
                 pass
         return in_flight(self.workers)
 
-    def submit(self, point: Point) -> cf.Future:
-        """Start one point on the cluster."""
-        return self._executor.submit(run_indexed, self.key, point.index, point.values)
+    def submit(self, batch: list[Point]) -> cf.Future:
+        """Start a task of these points on the cluster; its result is run_batch's."""
+        return self._executor.submit(run_batch, self.key, [(p.index, p.values) for p in batch])
 
     def lost(self, exc: BaseException | None) -> bool:
-        """Whether a point's failure is Dask giving up on it: it killed its workers."""
+        """Whether a task's failure is Dask giving up on it: it killed its workers."""
         return isinstance(exc, self._killed)
+
+    def restart(self) -> None:
+        """Nothing to restart: the nannies restart dead workers, prepared as they rejoin."""
 
     def _close_cluster(self) -> None:
         if self._cluster is not None:

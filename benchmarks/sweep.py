@@ -15,10 +15,13 @@ Start-up (spawning the workers, importing, loading the kernel, parsing the study
 timed apart from the points: the steady-state rate is points over the time from the
 first point submitted to the last result (rows written as in any sweep). Per core is that
 rate over the workers (this process counts as one). Ratios are against this process.
+On the pool and Dask each task runs a batch of points, sized as in any sweep (about
+0.25 s of work a task, from the work measured per point; `--batch N` fixes it): each
+line gives the tasks and the largest batch.
 Timings on a shared machine are depressed by the other load: read them as lower bounds.
 Last line: one JSON object.
 
-    python benchmarks/sweep.py [--steps 400]
+    python benchmarks/sweep.py [--steps 400] [--batch N]
 """
 
 from __future__ import annotations
@@ -93,7 +96,8 @@ def timed(label: str, st: Study, workers: int, pool: bool = False, **kw: Any) ->
     per_core = rate / workers
     print(
         f"{label:28s} {res.ran:5d} points  start-up {res.startup_s:5.2f} s  "
-        f"points {res.run_s:6.2f} s  {rate:7.1f} /s  {per_core:7.1f} /s/core  ({res.engine})"
+        f"points {res.run_s:6.2f} s  {rate:7.1f} /s  {per_core:7.1f} /s/core  "
+        f"{res.tasks:5d} tasks (up to {res.batch_max:3d} points)  ({res.engine})"
     )
     return {
         "workers": workers,
@@ -101,6 +105,8 @@ def timed(label: str, st: Study, workers: int, pool: bool = False, **kw: Any) ->
         "run_s": round(res.run_s, 2),
         "per_s": round(rate, 1),
         "per_s_per_core": round(per_core, 1),
+        "tasks": res.tasks,
+        "batch_max": res.batch_max,
         "table": rows,
     }
 
@@ -108,6 +114,7 @@ def timed(label: str, st: Study, workers: int, pool: bool = False, **kw: Any) ->
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=400, help="k_rg levels per gear (3 gears)")
+    ap.add_argument("--batch", type=int, default=None, help="points per task (default: sized)")
     args = ap.parse_args()
     st = study(args.steps)
     print(
@@ -119,18 +126,19 @@ def main() -> None:
         f"one point: {eng['simulated_s']:.2f} s simulated, lock-up at {eng['lock_s']:.3f} s; "
         f"{len(st.points())} points per sweep; target {TARGET_PER_CORE:.0f} /s/core"
     )
+    b = args.batch
     runs = {
         "in_process": timed("this process", st, 1),
-        "pool_1": timed("process pool, 1 worker", st, 1, pool=True),
-        "pool_2": timed("process pool, 2 workers", st, 2),
+        "pool_1": timed("process pool, 1 worker", st, 1, pool=True, batch=b),
+        "pool_2": timed("process pool, 2 workers", st, 2, batch=b),
     }
     try:
         import distributed  # noqa: F401
     except ImportError:
         print("Dask: not installed")
     else:
-        runs["dask_1"] = timed("Dask LocalCluster, 1 worker", st, 1, dask=True)
-        runs["dask_2"] = timed("Dask LocalCluster, 2 workers", st, 2, dask=True)
+        runs["dask_1"] = timed("Dask LocalCluster, 1 worker", st, 1, dask=True, batch=b)
+        runs["dask_2"] = timed("Dask LocalCluster, 2 workers", st, 2, dask=True, batch=b)
     base = runs["in_process"]
     reference = base.pop("table")
     out: dict[str, Any] = {
@@ -140,6 +148,7 @@ def main() -> None:
         "points": len(st.points()),
         "simulated_s_per_point": round(eng["simulated_s"], 3),
         "target_per_s_per_core": TARGET_PER_CORE,
+        "batch": b if b is not None else "sized",
     }
     for name, r in runs.items():
         if name != "in_process":

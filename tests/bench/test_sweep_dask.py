@@ -8,7 +8,6 @@ so that the crash test knows which point was running when the worker died.
 
 from __future__ import annotations
 
-import csv
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +23,7 @@ from bench.study import Study, parse
 from bench.sweep import run_sweep, worker_stats
 
 from . import sweep_hooks
-from .test_sweep_run import TINY
+from .test_sweep_run import FAILING, TINY, read
 
 distributed = pytest.importorskip("distributed", reason="the dask extra is not installed")
 dask = pytest.importorskip("dask")
@@ -67,9 +66,12 @@ def client(cluster: Any) -> Iterator[Any]:
         yield c
 
 
-def tiny(rpm: int, channels: bool = False) -> Study:
-    """TINY at another motor speed: a study no other test has put on the cluster."""
-    text = TINY.replace("motor_rpm = 1500", f"motor_rpm = {rpm}")
+def tiny(rpm: int, channels: bool = False, steps: int = 3) -> Study:
+    """TINY at another motor speed (a study no other test has put on the cluster), with
+    2 x ``steps`` points."""
+    text = TINY.replace("motor_rpm = 1500", f"motor_rpm = {rpm}").replace(
+        "steps = 3", f"steps = {steps}"
+    )
     return parse(text if channels else text.replace('channels = ["t_halfshaft"]', ""), "t.toml")
 
 
@@ -100,9 +102,11 @@ def test_cli_sweep_on_a_running_scheduler(tmp_path: Path, cluster: Any, client: 
     before = stats(client)
     out = tmp_path / "dask"
     args = ["sweep", str(path), "--out", str(out), "--scheduler", cluster.scheduler_address]
-    res = runner.invoke(app, [*args, "--no-plots"])
+    res = runner.invoke(app, [*args, "--no-plots", "--batch", "4"])
     assert res.exit_code == 0, res.output
-    assert f"(Dask {cluster.scheduler_address}, 1 workers)" in res.output
+    assert f"(Dask {cluster.scheduler_address}, 1 workers, 2 tasks of up to 4 points)" in (
+        res.output
+    )
     assert (out / "results.csv").read_text() == local.results.read_text()
     # The worker parsed the study once and ran every point; its kernel was loaded once.
     after = stats(client)
@@ -110,6 +114,7 @@ def test_cli_sweep_on_a_running_scheduler(tmp_path: Path, cluster: Any, client: 
         assert study.fingerprint() in s["studies"] and s["warmed"] == 1
         assert s["prepared"] - before[w]["prepared"] == 1
     assert sum(s["points"] - before[w]["points"] for w, s in after.items()) == 6
+    assert sum(s["tasks"] - before[w]["tasks"] for w, s in after.items()) == 2
 
 
 def test_two_studies_at_once_on_one_cluster_keep_their_own_points(
@@ -193,23 +198,80 @@ def test_workers_joining_mid_sweep_get_points(
     assert joined["studies"] == [study.fingerprint()] and joined["points"] > 0
 
 
+# One point a task (6 points: all sent before a task has come back), and a batch: tasks
+# 0-2 and 3-5, the second lost and its points run again one a task.
+@pytest.mark.parametrize(("crash", "batch", "tasks"), [(3, None, 6), (4, 3, 2)])
 def test_a_point_that_kills_its_dask_worker_gets_an_error_row(
-    tmp_path: Path, cluster: Any, client: Any
+    tmp_path: Path, cluster: Any, client: Any, crash: int, batch: int | None, tasks: int
 ) -> None:
-    study = tiny(1900)
+    study = tiny(1900 + crash)
     local = run_sweep(study, tmp_path / "local", workers=1, plots=False)
-    client.register_plugin(KillOnPoint(3, study.fingerprint()), name="kill-on-point")
+    client.register_plugin(KillOnPoint(crash, study.fingerprint()), name="kill-on-point")
     try:
-        res = run_sweep(study, tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False)
+        res = run_sweep(
+            study, tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False, batch=batch
+        )
     finally:
         client.unregister_worker_plugin("kill-on-point")
         client.wait_for_workers(1)
-    with res.results.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    with local.results.open(newline="") as f:
-        want = list(csv.DictReader(f))
-    assert (res.ran, res.errors) == (6, 1)
-    assert rows[3]["status"] == "error" and rows[3]["engaging_time_s"] == ""
-    assert rows[3]["reason"].startswith("worker crashed: its process died running this point")
-    assert "KilledWorker" in rows[3]["reason"]
-    assert rows[:3] + rows[4:] == want[:3] + want[4:]
+    rows, want = read(res.results), read(local.results)
+    assert (res.ran, res.errors, res.tasks) == (6, 1, tasks)
+    assert rows[crash]["status"] == "error" and rows[crash]["engaging_time_s"] == ""
+    assert rows[crash]["reason"].startswith("worker crashed: its process died running this point")
+    assert "KilledWorker" in rows[crash]["reason"]
+    assert rows[:crash] + rows[crash + 1 :] == want[:crash] + want[crash + 1 :]
+
+
+def test_batched_tasks_give_the_local_table(tmp_path: Path, cluster: Any, client: Any) -> None:
+    study = tiny(2200, channels=True, steps=20)
+    local = run_sweep(study, tmp_path / "local", workers=1, plots=False)
+    before = stats(client)
+    res = run_sweep(study, tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False)
+    # Sized from the work measured: one point a task until the first came back, then more.
+    assert res.batch_max > 1 and res.tasks < res.ran == 40
+    tasks = sum(s["tasks"] - before.get(w, {"tasks": 0})["tasks"] for w, s in stats(client).items())
+    assert tasks == res.tasks
+    assert res.results.read_text() == local.results.read_text()
+    for i in range(40):
+        name = f"channels/point-{i:06d}.npz"
+        with np.load(tmp_path / "local" / name) as a, np.load(tmp_path / "dask" / name) as b:
+            assert np.array_equal(a["t_halfshaft"], b["t_halfshaft"]), name
+
+
+def test_a_point_that_raises_inside_a_batch_gets_its_row_and_the_batch_the_rest(
+    tmp_path: Path, cluster: Any
+) -> None:
+    study = parse(FAILING, "failing.toml")
+    local = run_sweep(study, tmp_path / "local", workers=1, plots=False)
+    res = run_sweep(
+        study, tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False, batch=4
+    )
+    assert (res.ran, res.errors, res.tasks) == (4, 1, 1)
+    assert res.results.read_text() == local.results.read_text()
+    rows = read(res.results)
+    assert rows[3]["status"] == "error" and rows[3]["reason"].startswith("ParameterError:")
+    assert [r["status"] for r in rows[:3]] == ["ok", "not engaged", "ok"]
+
+
+def test_the_progress_callback_counts_every_point_once_its_row_is_written(
+    tmp_path: Path, cluster: Any
+) -> None:
+    study = tiny(2300, steps=6)  # 12 points: tasks of 5, 5 and 2
+    out = tmp_path / "dask"
+    calls: list[tuple[int, int, int, int]] = []  # done, to run, errors, rows in the file
+
+    def progressed(done: int, todo: int, errors: int) -> None:
+        calls.append((done, todo, errors, len(read(out / "results.csv"))))
+
+    res = run_sweep(
+        study,
+        out,
+        scheduler=cluster.scheduler_address,
+        plots=False,
+        batch=5,
+        on_progress=progressed,
+    )
+    assert res.tasks == 3
+    assert [c[:3] for c in calls] == [(k, 12, 0) for k in range(1, 13)]
+    # A task's rows are in the table (flushed) before its points are counted.
+    assert [c[3] for c in calls] == [5] * 5 + [10] * 5 + [12] * 2

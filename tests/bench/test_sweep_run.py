@@ -161,7 +161,7 @@ def test_a_study_is_prepared_once_per_process_and_kept_by_fingerprint(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(sweep, "_STUDIES", {})
-    monkeypatch.setattr(sweep, "_STATS", {"prepared": 0, "warmed": 0, "points": 0})
+    monkeypatch.setattr(sweep, "_STATS", {"prepared": 0, "warmed": 0, "points": 0, "tasks": 0})
     warmed: list[int] = []
     monkeypatch.setattr(sweep, "warm_kernel", lambda: warmed.append(1))
     a, b = parse(TINY, "a.toml"), parse(TINY.replace("motor_rpm = 1500", "motor_rpm = 2000"), "b")
@@ -171,17 +171,18 @@ def test_a_study_is_prepared_once_per_process_and_kept_by_fingerprint(
     assert sweep.worker_stats()["studies"] == sorted([a.fingerprint(), b.fingerprint()])
     assert (sweep.worker_stats()["prepared"], len(warmed)) == (2, 1)
     # Each point runs under its own study, whichever was prepared last.
-    row_a, _ = sweep.run_indexed(a.fingerprint(), 0, a.points()[0].values)
-    row_b, _ = sweep.run_indexed(b.fingerprint(), 0, b.points()[0].values)
+    [(row_a, _)], _ = sweep.run_batch(a.fingerprint(), [(0, a.points()[0].values)])
+    [(row_b, _)], _ = sweep.run_batch(b.fingerprint(), [(0, b.points()[0].values)])
     assert row_a["engaging_time_s"] != row_b["engaging_time_s"]
     with pytest.raises(EngineError, match="not prepared for study 0123"):
-        sweep.run_indexed("0123", 0, a.points()[0].values)
+        sweep.run_batch("0123", [(0, a.points()[0].values)])
     with pytest.raises(EngineError, match="same harpoon-bench version"):
         sweep.init_worker(a.text, a.source, "0123456789abcdef")
 
 
+@pytest.mark.parametrize("batch", [1, 3])
 def test_a_point_that_kills_its_pool_worker_gets_an_error_row(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, batch: int
 ) -> None:
     study = parse(TINY.replace('channels = ["t_halfshaft"]', ""), "tiny.toml")
     local = read(run_sweep(study, tmp_path / "local", workers=1, plots=False).results)
@@ -189,52 +190,91 @@ def test_a_point_that_kills_its_pool_worker_gets_an_error_row(
     monkeypatch.setattr(LocalEngine, "initializer", staticmethod(sweep_hooks.pool_initializer))
     # A pool of one process: the crash fails every point in flight with it.
     monkeypatch.setattr(sweep, "LocalEngine", functools.partial(LocalEngine, in_process=False))
-    res = run_sweep(study, tmp_path / "pool", workers=1, plots=False)
+    res = run_sweep(study, tmp_path / "pool", workers=1, plots=False, batch=batch)
     rows = read(res.results)
-    assert (res.ran, res.errors) == (6, 1)
+    assert (res.ran, res.errors, res.tasks) == (6, 1, 6 // batch)
     assert rows[2]["status"] == "error" and rows[2]["torque_peak_nm"] == ""
     assert rows[2]["reason"].startswith("worker crashed: its process died running this point")
     assert "BrokenProcessPool" in rows[2]["reason"]
-    # The points in flight with it ran again, alone, and the sweep went on.
+    # The points in flight with it (its batch's and the others') ran again, alone, and
+    # the sweep went on.
     assert rows[:2] + rows[3:] == local[:2] + local[3:]
 
 
 class _Instant:
-    """An engine whose points finish at once; its window grows as workers 'join'."""
+    """An engine whose tasks finish at once, each point reporting ``work_s`` of work on
+    the worker; its window grows as workers 'join'."""
 
     shared_fate = False
+    batching = True
 
-    def __init__(self, windows: list[int]) -> None:
+    def __init__(self, windows: list[int], workers: int = 1, work_s: float = 0.0) -> None:
         self.windows = windows
+        self.workers = workers
+        self.work_s = work_s
         self.current = 0
         self.in_flight = 0
-        self.seen: list[tuple[int, int]] = []  # (window, points in flight) at each submit
+        self.seen: list[tuple[int, int]] = []  # (window, tasks in flight) at each submit
+        self.sizes: list[tuple[int, int]] = []  # (points, points not yet sent) at each submit
+        self.sent = 0
+        self.todo = 0
 
     def window(self) -> int:
         self.current = self.windows.pop(0) if len(self.windows) > 1 else self.windows[0]
         return self.current
 
-    def submit(self, point: Point) -> cf.Future:
+    def submit(self, batch: list[Point]) -> cf.Future:
         self.in_flight += 1
         self.seen.append((self.current, self.in_flight))
+        self.sizes.append((len(batch), self.todo - self.sent))
+        self.sent += len(batch)
         fut: cf.Future = cf.Future()
-        fut.set_result(({"point": str(point.index)}, None))
+        fut.set_result(([({"point": str(p.index)}, None) for p in batch], self.work_s * len(batch)))
         return fut
 
     def lost(self, exc: BaseException | None) -> bool:
         return False
 
+    def run(self, n: int, sizer: sweep.BatchSizer) -> list[int]:
+        """Points 0..n-1 through _run_all: the point indices in the order they came back."""
+        self.todo = n
+        done = []
+        for outcomes in sweep._run_all(self, [Point(i, ()) for i in range(n)], sizer):
+            done.extend(int(row["point"]) for row, _ in outcomes)
+            self.in_flight -= 1
+        return done
+
 
 def test_the_in_flight_window_follows_the_worker_count() -> None:
     engine = _Instant([2, 2, 5])
-    done = []
-    for row, _ in sweep._run_all(engine, [Point(i, ()) for i in range(20)]):
-        done.append(int(row["point"]))
-        engine.in_flight -= 1
-    assert sorted(done) == list(range(20))
-    # Asked again as results come in: 2 points in flight while it said 2, then 5.
+    assert sorted(engine.run(20, sweep.BatchSizer(1))) == list(range(20))
+    # Asked again as results come in: 2 tasks in flight while it said 2, then 5.
     peak = {w: max(n for ww, n in engine.seen if ww == w) for w, _ in engine.seen}
     assert peak == {2: 2, 5: 5}
+
+
+def test_batch_sizes_follow_the_measured_work_and_leave_work_for_every_worker() -> None:
+    engine = _Instant([8], workers=2, work_s=0.005)  # 5 ms a point
+    sizer = sweep.BatchSizer()
+    assert engine.run(2000, sizer) == list(range(2000))  # every point once, in order
+    sizes = engine.sizes
+    assert sizes[:8] == [(1, 2000 - i) for i in range(8)]  # nothing measured yet
+    for n, remaining in sizes[8:]:
+        cap = max(1, remaining // (sweep.BATCHES_PER_WORKER * 2))
+        assert n <= cap, (n, remaining)  # a few batches per worker of what is left
+        assert 0.1 <= n * 0.005 <= 0.5 or n == cap, (n, remaining)
+    assert max(n for n, _ in sizes) == round(sweep.TASK_TARGET_S / 0.005) == sizer.largest
+    assert sizes[-1][0] == 1 and sizer.tasks == len(sizes)  # the last tasks get small
+    # Slow points: one a task; very fast ones: at most MAX_BATCH; --batch: as asked.
+    slow = _Instant([8], work_s=2.0)
+    slow.run(50, sweep.BatchSizer())
+    assert {n for n, _ in slow.sizes} == {1}
+    fast = _Instant([8], work_s=1e-7)
+    fast.run(100_000, sweep.BatchSizer())
+    assert max(n for n, _ in fast.sizes) == sweep.MAX_BATCH
+    fixed = _Instant([8], workers=2, work_s=0.005)
+    fixed.run(100, sweep.BatchSizer(7))
+    assert [n for n, _ in fixed.sizes] == [7] * 14 + [2]
 
 
 @pytest.mark.parametrize("name", SHIPPED)
