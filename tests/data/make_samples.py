@@ -44,11 +44,13 @@ dspeed_rpm = [20.0, 35.0, 50.0]
 """
 
 
-def make(name: str, extra: str = "", params: str | None = None) -> Path:
-    """Record one sample (replacing an older one)."""
+def make(name: str, extra: str = "", params: str | None = None) -> dict[Path, bytes]:
+    """Record one sample in a scratch folder; return its files (recording and CSV) by name.
+
+    Nothing is written into the checkout until every sample is made (main), so that each
+    recording's git revision is the checkout's own, not "-dirty" from an earlier sample.
+    """
     out = OUT / f"{name}.mcap"
-    for p in (out, out.with_suffix(".csv")):
-        p.unlink(missing_ok=True)
     with tempfile.TemporaryDirectory() as tmp, contextlib.chdir(tmp):
         seq = Path(f"{name}.toml")
         seq.write_text(SEQ.format(name=name, extra=extra), encoding="utf-8")
@@ -59,16 +61,27 @@ def make(name: str, extra: str = "", params: str | None = None) -> Path:
             text = text.replace("[plant]\n", f'[plant]\nparams = "{name}.params.toml"\n')
             rig = Path(f"sim-{name}.toml")
             rig.write_text(text, encoding="utf-8")
-        res = run_sequence(seq, rig, out=out)
+        made = Path(tmp) / out.name
+        res = run_sequence(seq, rig, out=made)
+        files = {
+            out: made.read_bytes(),
+            out.with_suffix(".csv"): made.with_suffix(".csv").read_bytes(),
+        }
     print(f"{out}: {res.outcome.status.state.value}, {len(res.outcome.rows)} rows")
-    return out
+    return files
 
 
 def main() -> None:
+    files = {
+        **make("engagements-500rpm"),
+        **make("hidden-parameters", params="[rig]\nk_rg = 1240.0\nc_coupling_in = 0.7\n"),
+        **make(
+            "tripped", extra="[limits.shaft_torque_nm]\nwarning = 26.0\nalarm = 28.0\ntrip = 30.0\n"
+        ),
+    }
     OUT.mkdir(parents=True, exist_ok=True)
-    make("engagements-500rpm")
-    make("hidden-parameters", params="[rig]\nk_rg = 1240.0\nc_coupling_in = 0.7\n")
-    make("tripped", extra="[limits.shaft_torque_nm]\nwarning = 26.0\nalarm = 28.0\ntrip = 30.0\n")
+    for path, data in files.items():
+        path.write_bytes(data)
 
 
 if __name__ == "__main__":
