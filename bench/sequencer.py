@@ -326,7 +326,10 @@ class Sequencer:
         finally:
             self._watchdog_armed = False
             if self._stop is not None:
-                self._note_stop(self._stop)
+                try:
+                    self._note_stop(self._stop)
+                except Exception as exc:  # a failed recording must not keep the rig from safety
+                    self.safe.problems.append(f"recording the stop failed: {exc}")
             self._safe_state()
             self._watchdog_stop.set()
             watchdog.join(timeout=1.0)
@@ -770,8 +773,17 @@ class Sequencer:
     # -- output ---------------------------------------------------------------------------
 
     def _emit(self, sample: Sample) -> None:
-        if self._emit_fn is not None:
+        if self._emit_fn is None:
+            return
+        if not self._in_safe:
             self._emit_fn(sample)
+            return
+        try:  # in the safe state a failed listener (a full disk) must not stop the cleanup
+            self._emit_fn(sample)
+        except Exception as exc:
+            text = f"safe state: recording failed: {exc}"
+            if text not in self.safe.problems:
+                self.safe.problems.append(text)
 
     def _event(
         self,

@@ -151,6 +151,32 @@ def test_exception(tmp_path: Path) -> None:
     _check_safe(res, RunState.aborted, "exception: RuntimeError: injected failure", EXIT_ERROR)
 
 
+def test_a_recording_that_fails_does_not_keep_the_rig_from_the_safe_state(
+    tmp_path: Path,
+) -> None:
+    # Every sample the loop hands on raises from t = 1 s (a full disk under the recorder):
+    # the run ends as an exception, and the safe state's own events fail too.
+    seen: list[Sequencer] = []
+
+    def disk_full(_sample: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    def break_recording(s: Sequencer) -> None:
+        seen.append(s)
+        s._emit_fn = disk_full  # type: ignore[assignment]
+
+    try:
+        _run(tmp_path, _at(1.0, break_recording))
+    except Exception:  # the run may end in an error after the safe state: not asserted here
+        pass
+    (s,) = seen
+    assert s.safe.entered_ns >= 0, s.safe.problems  # the pressure switch showed 'release'
+    assert 0 <= s.safe.entered_ns - s.safe.started_ns <= SAFE_WITHIN_NS
+    assert any("recording failed" in p for p in s.safe.problems)
+    assert s.rig.valve.commanded is not None and s.rig.valve.commanded.name == "RELEASE"
+    assert not s.rig.motor.read().enabled
+
+
 def test_device_fault(tmp_path: Path) -> None:
     res = _run(tmp_path, _at(1.0, lambda s: s.rig.motor.inject_fault(0x2310)))  # type: ignore[attr-defined]
     _check_safe(
