@@ -573,8 +573,10 @@ class AnalogMotorController(MotorSpeedController):
         # input filter (docs/io-unit-protocol.md, "Channels").
         unit.command(c.SET_DO, c.SET_DO_FMT.pack(en | rst, rst))
         self._enabled = False
-        time.sleep(self._reset_pulse_s)
-        unit.command(c.SET_DO, c.SET_DO_FMT.pack(rst, 0))
+        try:
+            time.sleep(self._reset_pulse_s)
+        finally:  # the reset input never left high (an interrupt in the pulse included)
+            unit.command(c.SET_DO, c.SET_DO_FMT.pack(rst, 0))
         unit.wait_inputs(
             lambda di: not di >> DI_DRIVE_FAULT & 1,
             "analog drive fault input (DI 2) clear after the reset pulse",
