@@ -86,7 +86,7 @@ def register(app: typer.Typer) -> None:
                 "--brake-field-current-a",
                 help="The brake's field current during the test (A), for every engagement, "
                 "instead of the one each result row records (the sequence's setting) "
-                "[default: as recorded; for a recording without it, the model's "
+                "\\[default: as recorded; for a recording without it, the model's "
                 "rig.brake_field_current_a].",
                 show_default=False,
             ),
@@ -97,7 +97,7 @@ def register(app: typer.Typer) -> None:
                 "--fit",
                 help="Estimate these parameters from the recording (comma separated, "
                 "section.field, e.g. rig.k_rg,rig.c_sensor), by least squares on the "
-                "logarithm of each within [start/5, start*5] unless --bounds says otherwise.",
+                "logarithm of each within \\[start/5, start*5] unless --bounds says otherwise.",
             ),
         ] = None,
         bounds_text: Annotated[

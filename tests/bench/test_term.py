@@ -25,10 +25,13 @@ def test_error_text_keeps_brackets() -> None:
         (["calibrate", "fit", "--help"], "file to write [default: ./<points>.cal.json]."),
         (["calibrate", "settle", "--help"], "t_s, mass_kg or torque_nm, [series]."),
         (["compare", "--help"], "Model parameters (TOML) [default: the model's defaults]."),
+        (["compare", "--help"], "[default: as recorded; for a recording without it, the model's"),
+        (["compare", "--help"], "within [start/5, start*5] unless --bounds says otherwise."),
     ],
 )
 def test_help_keeps_the_bracketed_text(command: list[str], shown: str) -> None:
     # rich reads "[default: ...]" as markup and drops it unless the bracket is escaped
     res = CliRunner().invoke(app, command, env={"COLUMNS": "200"})
     assert res.exit_code == 0
-    assert shown in " ".join(res.output.split())
+    text = " ".join(res.output.replace("│", " ").split())  # help wraps inside a box
+    assert shown in text
