@@ -99,11 +99,11 @@ class DaskEngine:
             self._client.register_plugin(
                 StudyPlugin(study.text, study.source, self.key), name=self._plugin
             )
-        except Exception as exc:
+        except Exception as exc:  # the workers failed, not the input: exit 3, as mid-sweep
             self.close()
-            raise SweepError(
+            raise EngineError(
                 f"the Dask workers could not load the study ({type(exc).__name__}: {exc}); "
-                "is harpoon-bench installed on every worker?"
+                "is the same harpoon-bench installed on every worker?"
             ) from None
         info = self._client.scheduler_info()
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))

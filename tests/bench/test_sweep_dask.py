@@ -117,6 +117,24 @@ def test_cli_sweep_on_a_running_scheduler(tmp_path: Path, cluster: Any, client: 
     assert sum(s["tasks"] - before[w]["tasks"] for w, s in after.items()) == 2
 
 
+def test_workers_that_cannot_load_the_study_stop_the_sweep_as_an_engine_failure(
+    tmp_path: Path, cluster: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # What a worker of another version (or without harpoon-bench) does at registration.
+    import distributed
+
+    def refuse(self: Any, plugin: Any, name: str | None = None, **kw: Any) -> None:
+        raise RuntimeError("No module named 'bench'")
+
+    monkeypatch.setattr(distributed.Client, "register_plugin", refuse)
+    path = tmp_path / "tiny.toml"
+    path.write_text(tiny(1600).text, encoding="utf-8")
+    args = ["sweep", str(path), "--out", str(tmp_path / "out"), "--no-plots"]
+    res = runner.invoke(app, [*args, "--scheduler", cluster.scheduler_address])
+    assert res.exit_code == 3, res.output
+    assert "could not load the study" in " ".join(res.output.split())
+
+
 def test_two_studies_at_once_on_one_cluster_keep_their_own_points(
     tmp_path: Path, cluster: Any
 ) -> None:
@@ -157,7 +175,7 @@ def test_workers_joining_mid_sweep_get_points(
     tmp_path: Path, cluster: Any, client: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     text = TINY.replace('channels = ["t_halfshaft"]', "").replace(
-        "range = [1500, 3500]\nsteps = 3", "range = [1500, 3500]\nsteps = 20"
+        "range = [1500, 3500]\nsteps = 3", "range = [1500, 3500]\nsteps = 60"
     )
     study = parse(text.replace("motor_rpm = 1500", "motor_rpm = 1800"), "many.toml")
     local = run_sweep(study, tmp_path / "local", workers=1, plots=False)
@@ -185,6 +203,7 @@ def test_workers_joining_mid_sweep_get_points(
             scheduler=cluster.scheduler_address,
             plots=False,
             on_progress=scale_up_once,
+            batch=1,  # one point a task: the in-flight ones do not drain the study during the join
         )
         new = {w: s for w, s in stats(client).items() if w not in before}
     finally:

@@ -188,9 +188,13 @@ def test_sigkill_loses_at_most_about_a_second_and_recover_marks_crashed(tmp_path
     try:
         first = proc.stdout.readline()  # the run is under way
         assert first.startswith("t "), first
-        deadline = time.monotonic() + 2.5
-        while time.monotonic() < deadline:
-            last_t = int(proc.stdout.readline().split()[1])
+        # Kill it once 2.5 s of bench time has passed, however slowly a loaded machine
+        # runs the paced loop (the deadline only bounds a run that stops printing).
+        deadline = time.monotonic() + 60.0
+        while last_t < 2.5e9 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            assert line, "the recording run ended before it was killed"
+            last_t = int(line.split()[1])
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
