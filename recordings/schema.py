@@ -176,6 +176,13 @@ def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
         shift += 7
 
 
+def _join(parts: list[Any], dtype: type) -> Any:
+    if not parts:
+        return np.empty(0, dtype)
+    joined = np.concatenate(parts) if len(parts) > 1 else parts[0].copy()
+    return joined.astype(dtype, copy=False)
+
+
 def _decode_signal_block_fast(
     data: bytes,
 ) -> tuple[str, str, npt.NDArray[np.int64], npt.NDArray[np.float64]]:
@@ -185,6 +192,7 @@ def _decode_signal_block_fast(
     v_parts: list[npt.NDArray[np.float64]] = []
     pos = 0
     end = len(data)
+    view = memoryview(data)  # the arrays are read in place, not sliced out as bytes first
     while pos < end:
         key, pos = _read_varint(data, pos)
         number, wire = key >> 3, key & 7
@@ -193,20 +201,21 @@ def _decode_signal_block_fast(
         n, pos = _read_varint(data, pos)
         if pos + n > end:
             raise ValueError("field runs past the message")
-        chunk = data[pos : pos + n]
+        chunk = view[pos : pos + n]
         pos += n
         if number == 1:
-            channel = chunk.decode()
+            channel = bytes(chunk).decode()
         elif number == 2:
-            unit = chunk.decode()
+            unit = bytes(chunk).decode()
         elif number == 3:
             t_parts.append(np.frombuffer(chunk, "<i8"))
         elif number == 4:
             v_parts.append(np.frombuffer(chunk, "<f8"))
         else:
             raise ValueError("unknown field")
-    t_ns = np.concatenate(t_parts).astype(np.int64) if t_parts else np.empty(0, np.int64)
-    values = np.concatenate(v_parts).astype(np.float64) if v_parts else np.empty(0, np.float64)
+    # One copy out of the message (which may be reused), in native byte order.
+    t_ns = _join(t_parts, np.int64)
+    values = _join(v_parts, np.float64)
     if t_ns.shape != values.shape:
         raise ValueError("t_ns and values differ in length")
     return channel, unit, t_ns, values
