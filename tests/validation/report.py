@@ -1,6 +1,8 @@
 """Write docs/validation.md: model against thesis Tables 9.3 and 9.5, side by side.
 
 python -m tests.validation.report
+
+Also draws docs/validation.png (tests/validation/figure.py) from the same results.
 """
 
 from __future__ import annotations
@@ -9,9 +11,22 @@ import math
 import platform
 from pathlib import Path
 
+from sim import ShiftMetrics
 from sim.assumed import ASSUMED
 from tests.validation import unilateral as uni
-from tests.validation.tables import ORDERINGS, PEAK_TOL, ROWS, TIME_TOL, row_within, run_all, within
+from tests.validation.figure import bilateral_points, draw, unilateral_points
+from tests.validation.tables import (
+    ORDERINGS,
+    PEAK_TOL,
+    ROWS,
+    TIME_TOL,
+    Row,
+    row_within,
+    run_all,
+    within,
+)
+
+FIGURE = "validation.png"
 
 
 def _pct(model: float, thesis: float) -> str:
@@ -24,8 +39,8 @@ def _val(v: float | tuple[float, ...]) -> str:
     return ", ".join(f"{x:g}" for x in v) if isinstance(v, tuple) else f"{v:g}"
 
 
-def build() -> str:
-    """Return the markdown text of the validation report."""
+def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
+    """Return the markdown text of the validation report (results: run_all()'s, if run)."""
     lines = [
         "# Validation: model against the thesis",
         "",
@@ -35,12 +50,17 @@ def build() -> str:
         f"Tolerances: torque peak and engaging time within {PEAK_TOL:.0%} / {TIME_TOL:.0%}.",
         f"Python {platform.python_version()}, {platform.machine()}.",
         "",
+        f"![model over thesis for every row]({FIGURE})",
+        "",
+        f"`{FIGURE}`: each number of the tables below as model / thesis, against the tolerance",
+        "band (hollow: jerk, shown and not held).",
+        "",
         "| table | shift | k_rg | jerk thesis | jerk model | peak thesis (Nm) | peak model | dev |"
         " t_eng thesis (s) | t_eng model | dev | within |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     n_ok = n_peak = n_time = 0
-    results = run_all()
+    results = results if results is not None else run_all()
     for row in ROWS:
         m = results[row]
         n_peak += m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL)
@@ -115,7 +135,15 @@ def _unilateral() -> list[str]:
     return lines
 
 
+def write(docs: Path) -> tuple[Path, Path]:
+    """Write validation.md and its figure into the folder docs; return both paths."""
+    results = run_all()
+    md, png = docs / "validation.md", docs / FIGURE
+    draw(bilateral_points(results), unilateral_points(), png)
+    md.write_text(build(results), encoding="utf-8")
+    return md, png
+
+
 if __name__ == "__main__":
-    out = Path(__file__).resolve().parents[2] / "docs" / "validation.md"
-    out.write_text(build(), encoding="utf-8")
-    print(f"wrote {out}")
+    for path in write(Path(__file__).resolve().parents[2] / "docs"):
+        print(f"wrote {path}")
