@@ -112,7 +112,7 @@ def _kernel_alone(scenario, reps: int) -> tuple[float, float]:  # type: ignore[n
         times = []
         for _ in range(reps + 1):  # the first run compiles or loads the cache
             y, d = engaged_state(p, 0, scenario.motor_rpm * math.pi / 30, 80.0)
-            rec = np.empty((n // 5 + 1, L.NCH))
+            rec = np.empty((L.NCH, n // 5 + 1))
             ev = np.empty((20000, 3))
             cnt = np.zeros(1, dtype=np.int64)
             t0 = time.perf_counter()

@@ -69,7 +69,7 @@ class SimHardware:
             raise ValueError(
                 f"tick_s = {tick_s!r}: must be a whole number of integrator steps ({dt:g} s)"
             )
-        self._rec = np.zeros((0, L.NCH))
+        self._rec = np.zeros((L.NCH, 0))
         self.tick_ns = round(tick_s * 1e9)
         self.seed = seed
         self._seeds = np.random.SeedSequence(seed)

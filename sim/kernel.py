@@ -21,8 +21,10 @@ from sim.layout import (
     D_LOCK,
     D_MODE,
     D_PHASE,
+    D_SHIFT_K,
     D_STAGE,
     D_SUB,
+    D_TGOAL,
     D_TLIM_EXT,
     D_TM,
     D_TM_EXT,
@@ -47,6 +49,7 @@ from sim.layout import (
     RW,
     TH_GIN,
     TH_R,
+    TLIM,
     V_S,
     VARIANT,
     W_DOUT,
@@ -124,7 +127,9 @@ def rhs(y, d, p, tm: float, a) -> None:
 
 
 @inline
-def _record(y, d, p, t: float, row) -> None:
+def _record(y, d, p, t: float, rec, k: int) -> None:
+    """Column k of rec (one row per channel of layout.CHANNELS)."""
+    row = rec[:, k]  # a strided view: each channel's samples stay contiguous
     row[0] = t
     row[1] = y[W_M]
     row[2] = y[W_GIN]
@@ -157,7 +162,9 @@ def run(
     dt = p[DT]
     ext = d[D_EXT] > 0.0
     speed_mode = d[D_EXT] == EXT_SPEED
-    n_rows = rec.shape[0]
+    n_rows = rec.shape[1]  # rec: one row per channel, one column per sample
+    n_shifts = shift_to.shape[0]
+    k_shift = int(d[D_SHIFT_K])
     t0 = t
     since_rec = 0
     for i in range(n_steps):
@@ -168,8 +175,13 @@ def run(
             else:
                 d[D_TM] = d[D_TM_EXT]
             d[D_FDIR] = d[D_FEXT]
-        else:
+        elif d[D_PHASE] != 0.0 or (k_shift < n_shifts and t >= shift_t[k_shift]):
             shift_control(y, d, p, t, shift_to, shift_t, ev, cnt)
+            k_shift = int(d[D_SHIFT_K])
+        else:
+            # Between shifts (phase 0) the control only holds the demand: the same as
+            # shift_control's phase 0, without its cost on every step.
+            d[D_TM] = max(-p[TLIM], min(p[TLIM], d[D_TGOAL]))
         acc = accelerations(y, d, p, d[D_TM])
         for j in range(NPOS):
             y[NPOS + j] += dt * acc[j]  # rates first (semi-implicit Euler) ...
@@ -181,7 +193,7 @@ def run(
         if since_rec == rec_every:
             since_rec = 0
             if k_rec < n_rows:
-                _record(y, d, p, t, rec[k_rec])
+                _record(y, d, p, t, rec, k_rec)
                 k_rec += 1
     return t, k_rec
 

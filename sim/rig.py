@@ -17,7 +17,7 @@ import numpy as np
 from sim import layout as L
 from sim.result import Event, Result, ShiftMetrics, engagement_facts, failure_reason
 from sim.scenario import Scenario
-from sim.simulate import Plant, SimulationError
+from sim.simulate import Plant, SimulationError, record_buffer, recorded_channels
 
 _TICK_S = 5e-3
 # The sleeve is back in neutral within this after a release (it takes ~50 ms at 38 N).
@@ -53,7 +53,7 @@ def simulate_rig(
         + scenario.engage_timeout_s
         + scenario.tail_s
     )
-    rec = np.empty((int(t_max / (dt * every)) + 2, L.NCH))
+    rec = record_buffer(int(t_max / (dt * every)) + 2)
     k = 0
     steps: list[Event] = []
 
@@ -124,7 +124,7 @@ def simulate_rig(
     if locked:
         run_for(scenario.tail_s)
     mark("end")
-    channels = {name: rec[:k, i].copy() for i, (name, _) in enumerate(L.CHANNELS)}
+    channels = recorded_channels(rec, k)
     units = dict(L.CHANNELS)
     # What the rig measures, under the rig's names: the torque-sensor shaft carries the
     # output-shaft slot, the brake the hub slot (sim.layout.pack).

@@ -58,6 +58,17 @@ def _entry_point(args: tuple[Any, ...]) -> Callable[..., tuple[float, int]]:
         return run
 
 
+def record_buffer(n_samples: int) -> np.ndarray:
+    """Room for n_samples recorded samples: one row per channel (layout.CHANNELS)."""
+    return np.empty((L.NCH, n_samples))
+
+
+def recorded_channels(rec: np.ndarray, k: int) -> dict[str, np.ndarray]:
+    """The first k samples of every channel of a record buffer, by name (views, no copies:
+    each channel is a contiguous row)."""
+    return {name: rec[i, :k] for i, (name, _) in enumerate(L.CHANNELS)}
+
+
 def _record_every(p: np.ndarray, sample_period_s: float) -> int:
     return max(1, round(sample_period_s / p[L.DT]))
 
@@ -78,7 +89,7 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     every = _record_every(p, scenario.params.numerics.sample_period_s)
     t_max = scenario.duration_s
     n_rows = int(t_max / (dt * every)) + 2
-    rec = np.empty((n_rows, L.NCH))  # only rows [:k] are read
+    rec = record_buffer(n_rows)
     ev = np.empty((_EVENT_CAPACITY, 3))  # only rows [:cnt] are read
     cnt = np.zeros(1, dtype=np.int64)
     t = 0.0
@@ -96,7 +107,7 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
             progress(t, t_max)
         if int(d[L.D_SHIFT_K]) >= scenario.n_shifts and t >= d[L.D_T_V_END] + scenario.tail_s:
             break
-    channels = {name: rec[:k, i].copy() for i, (name, _) in enumerate(L.CHANNELS)}
+    channels = recorded_channels(rec, k)
     units = dict(L.CHANNELS)
     events = decode_events(ev, int(cnt[0]))
     res = Result(
@@ -195,7 +206,7 @@ class Plant:
         self._ev = np.zeros((_EVENT_CAPACITY, 3))
         self._cnt = np.zeros(1, dtype=np.int64)
         self._none = np.zeros(0)
-        self._rec = np.zeros((0, L.NCH))
+        self._rec = record_buffer(0)
         # What outputs() needs of the parameters, as Python floats (they never change).
         p = self._p
         self._k2, self._c2, self._k3, self._c3, self._gd = (
@@ -278,7 +289,8 @@ class Plant:
             self._d[L.D_FEXT] = float(shift_force)
 
     def step(self, dt_s: float, rec: np.ndarray | None = None) -> PlantOutputs:
-        """Advance by dt_s, a whole number of integrator steps; optionally record rows."""
+        """Advance by dt_s, a whole number of integrator steps; optionally record samples
+        into rec (record_buffer's layout: one row per channel of layout.CHANNELS)."""
         dt = self._p[L.DT]
         n = round(dt_s / dt)
         if n < 1 or abs(n * dt - dt_s) > 1e-9 * max(dt_s, dt):
@@ -290,10 +302,11 @@ class Plant:
         return self.outputs()
 
     def advance(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
-        """Advance by n_steps integrator steps, recording rows into rec from row k_rec.
+        """Advance by n_steps integrator steps, recording into rec from sample k_rec.
 
-        Return the next free row. Rows are written every sample period of the plant's
-        clock, as simulate() writes them; rows past the end of rec are not written.
+        rec has record_buffer's layout (one row per channel, one column per sample). Return
+        the next free column. Samples are written every sample period of the plant's clock,
+        as simulate() writes them; samples past the end of rec are not written.
         """
         k = self._run(n_steps, rec, k_rec)
         check_finite(self._y, self._t)

@@ -51,10 +51,10 @@ def test_coupling_resonance_matches_the_two_inertia_closed_form() -> None:
     plant = Plant(prm, gear=1, motor_rpm=300.0, topology="rig", synchronizer="unilateral")
     p = plant._p
     plant.command(motor_torque_nm=5.0)  # a torque step excites the coupling mode
-    rec = np.zeros((4000, L.NCH))
+    rec = np.zeros((L.NCH, 4000))
     k = plant.advance(round(0.3 / p[L.DT]), rec, 0)
-    t = rec[:k, 0]
-    twist = rec[:k, 1] - rec[:k, 2]  # motor minus input-shaft speed
+    t = rec[0, :k]
+    twist = rec[1, :k] - rec[2, :k]  # motor minus input-shaft speed
     twist = twist - np.convolve(twist, np.ones(201) / 201, mode="same")  # drop the drift
     m = (t > 0.03) & (t < 0.27)
     s = np.signbit(twist[m])

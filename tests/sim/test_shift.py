@@ -89,13 +89,13 @@ def test_plant_is_the_same_kernel_as_simulate() -> None:
     lead = 0.2
     r = simulate(Scenario(gears=(1, 2), motor_rpm=1500.0, lead_s=lead, params=params))
     plant = Plant(params, gear=1, motor_rpm=1500.0, motor_torque_nm=80.0)
-    rows = np.zeros((1000, len(r.channels)))
+    rows = np.zeros((len(r.channels), 1000))  # one row per channel
     plant.step(0.1, rec=rows)
     k = 999
     for i, name in enumerate(r.channels):
         if name in ("stage", "substate", "phase"):
             continue
-        assert rows[k, i] == pytest.approx(r[name][k], rel=1e-12, abs=1e-12), name
+        assert rows[i, k] == pytest.approx(r[name][k], rel=1e-12, abs=1e-12), name
 
 
 def test_head_on_head_the_motor_turns_the_dog_gear_off_the_tooth() -> None:
