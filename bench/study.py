@@ -43,6 +43,7 @@ SHIPPED = (
     "speed-difference",
     "torque-profile",
     "sobol-bilateral",
+    "prong-alignment",
 )
 GRID_LIMIT = 1_000_000
 
