@@ -158,7 +158,7 @@ def _record(y, d, p, t: float, rec, k: int) -> None:
 def run(
     y, d, p, t: float, n_steps: int, rec_every: int, rec, k_rec: int, ev, cnt, shift_to, shift_t
 ):
-    """Integrate n_steps fixed steps from time t; return (t, rows recorded so far)."""
+    """Integrate n_steps fixed steps from time t; return (t, samples recorded so far)."""
     dt = p[DT]
     ext = d[D_EXT] > 0.0
     speed_mode = d[D_EXT] == EXT_SPEED

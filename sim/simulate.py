@@ -64,9 +64,13 @@ def record_buffer(n_samples: int) -> np.ndarray:
 
 
 def recorded_channels(rec: np.ndarray, k: int) -> dict[str, np.ndarray]:
-    """The first k samples of every channel of a record buffer, by name (views, no copies:
-    each channel is a contiguous row)."""
-    return {name: rec[i, :k] for i, (name, _) in enumerate(L.CHANNELS)}
+    """The first k samples of every channel of a record buffer, by name.
+
+    One copy of the used part (a buffer sized for the longest run would otherwise stay alive
+    with the result); the channels are contiguous rows of it.
+    """
+    used = np.ascontiguousarray(rec[:, :k])
+    return {name: used[i] for i, (name, _) in enumerate(L.CHANNELS)}
 
 
 def _record_every(p: np.ndarray, sample_period_s: float) -> int:
@@ -308,6 +312,12 @@ class Plant:
         the next free column. Samples are written every sample period of the plant's clock,
         as simulate() writes them; samples past the end of rec are not written.
         """
+        if rec.ndim != 2 or rec.shape[0] != L.NCH:
+            # The kernel writes without bounds checks: a buffer of another layout would be
+            # written out of bounds or scrambled.
+            raise ValueError(
+                f"rec of shape {rec.shape}: need ({L.NCH}, samples), see record_buffer()"
+            )
         k = self._run(n_steps, rec, k_rec)
         check_finite(self._y, self._t)
         return k

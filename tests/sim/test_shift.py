@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from sim import Params, Plant, Scenario, simulate
+from sim import layout as L
+from sim.simulate import record_buffer, recorded_channels
 
 
 @pytest.fixture(scope="module")
@@ -194,3 +196,22 @@ def test_plant_valve_off_while_releasing_stops_the_sleeve_at_neutral() -> None:
     assert out.sleeve_travel_m == 0.0
     assert out.stage == 0
     plant.command(target_gear=2)  # allowed: the sleeve is in neutral
+
+
+def test_plant_refuses_a_record_buffer_of_another_layout() -> None:
+    plant = Plant(Params(), gear=1, motor_rpm=1500.0)
+    for bad in (np.zeros((1000, L.NCH)), np.zeros(L.NCH * 10), np.zeros((L.NCH - 1, 100))):
+        with pytest.raises(ValueError, match="need"):
+            plant.step(0.1, rec=bad)
+    assert plant.t_s == 0.0  # refused before any step
+
+
+def test_result_channels_hold_only_the_samples_recorded() -> None:
+    rec = record_buffer(1000)
+    rec[:, :10] = np.arange(10.0)
+    ch = recorded_channels(rec, 10)
+    assert all(v.shape == (10,) and v.flags.c_contiguous for v in ch.values())
+    base = ch["t"].base
+    assert base is not None and base.nbytes == L.NCH * 10 * 8  # not the 1000-sample buffer
+    rec[:, :10] = -1.0
+    assert ch["t"][3] == 3.0  # a copy, not a view of the buffer

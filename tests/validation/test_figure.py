@@ -17,9 +17,12 @@ def test_bilateral_points_agree_with_the_table_verdicts() -> None:
     for i, row in enumerate(ROWS):
         m = results[row]
         peak, time, jerk = pts[3 * i : 3 * i + 3]
-        assert peak.ratio == m.torque_peak_nm / row.peak
-        assert peak.within == within(m.torque_peak_nm, row.peak, PEAK_TOL)
-        assert time.within == within(m.engaging_time_s, row.time_s, TIME_TOL)
+        if m.engaged:
+            assert peak.ratio == m.torque_peak_nm / row.peak
+        else:  # drawn as missing, and never within
+            assert math.isnan(peak.ratio) and math.isnan(time.ratio)
+        assert peak.within == (m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL))
+        assert time.within == (m.engaged and within(m.engaging_time_s, row.time_s, TIME_TOL))
         assert jerk.tol is None and jerk.within is None  # shown, not held
 
 
