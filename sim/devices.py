@@ -29,8 +29,7 @@ from drivers.base import (
     TorqueSensor,
     ValveState,
 )
-from sim import layout as L
-from sim.simulate import Plant, PlantOutputs
+from sim.simulate import Plant, PlantOutputs, record_buffer
 
 RPM = 30.0 / math.pi  # rad/s -> rpm
 
@@ -69,7 +68,7 @@ class SimHardware:
             raise ValueError(
                 f"tick_s = {tick_s!r}: must be a whole number of integrator steps ({dt:g} s)"
             )
-        self._rec = np.zeros((L.NCH, 0))
+        self._rec = record_buffer(0)
         self.tick_ns = round(tick_s * 1e9)
         self.seed = seed
         self._seeds = np.random.SeedSequence(seed)
