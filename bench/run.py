@@ -242,7 +242,7 @@ def run_sequence(
     on_tick: Callable[[Sequencer], None] | None = None,
     install_signals: bool = False,
     notify: Callable[[str], None] = lambda _msg: None,
-    watchdog_s: float = 0.5,
+    watchdog_s: float | None = None,
     view: bool | str | Path = False,
 ) -> RunResult:
     """Run a sequence on a rig; every ending goes through the sequencer's safe state."""

@@ -27,6 +27,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from bench.clock import Clock, VirtualClock
 from bench.detect import NS, Detection, EngagementDetector
 from bench.limits import Crossing, LimitMonitor
 from bench.rig import Rig
@@ -45,6 +46,18 @@ _FMAX = np.fmax.reduce
 _PI = math.pi
 _STANDSTILL_RPM = 5.0
 _VALVE_SAFE_TIMEOUT_S = 1.0  # the pressure switch must show 'release' within this
+# The watchdog: a loop iteration that takes longer than this on the wall clock trips the run.
+# On the wall clock (real hardware) and a paced simulated rig (--realtime) it guards the
+# 1 ms loop; on an unpaced simulated rig nothing waits on the wall clock, so there it only
+# catches a hung loop and must not trip a run because the host paused for half a second.
+WATCHDOG_S = 0.5
+WATCHDOG_VIRTUAL_S = 5.0
+
+
+def default_watchdog_s(clock: Clock) -> float:
+    """The watchdog's threshold for a clock: WATCHDOG_S unless unpaced virtual time."""
+    unpaced = isinstance(clock, VirtualClock) and not clock.pace
+    return WATCHDOG_VIRTUAL_S if unpaced else WATCHDOG_S
 
 
 class Step(StrEnum):
@@ -196,7 +209,7 @@ class Sequencer:
         emit: Callable[[Sample], None] | None = None,
         on_row: Callable[[ResultRow], None] | None = None,
         on_tick: Callable[[Sequencer], None] | None = None,
-        watchdog_s: float = 0.5,
+        watchdog_s: float | None = None,
     ) -> None:
         self.rig = rig
         self.seq = sequence
@@ -206,8 +219,8 @@ class Sequencer:
         self._emit_fn = emit
         self._on_row = on_row
         self._on_tick = on_tick
-        self.watchdog_s = watchdog_s
         self.clock = rig.clock
+        self.watchdog_s = default_watchdog_s(rig.clock) if watchdog_s is None else watchdog_s
         self.limits = LimitMonitor(sequence.spec.limits)
         self.step = Step.SPIN_UP
         self.cond_i = 0

@@ -24,7 +24,10 @@ from bench.sequencer import (
     EXIT_FAULT,
     EXIT_OK,
     EXIT_TRIPPED,
+    WATCHDOG_S,
+    WATCHDOG_VIRTUAL_S,
     Sequencer,
+    default_watchdog_s,
 )
 from recordings import EventKind, RunState, read
 
@@ -195,6 +198,27 @@ def test_stale_telemetry(tmp_path: Path) -> None:
 def test_watchdog(tmp_path: Path) -> None:
     res = _run(tmp_path, _at(1.0, lambda _s: time.sleep(0.6)), watchdog_s=0.2)
     _check_safe(res, RunState.tripped, "watchdog: the control loop stalled", EXIT_FAULT)
+
+
+def test_a_host_pause_does_not_trip_an_unpaced_simulated_run(tmp_path: Path) -> None:
+    # On virtual time nothing waits on the wall clock: the watchdog only catches a hung loop
+    # (WATCHDOG_VIRTUAL_S), and a 0.6 s pause of the host (a loaded CI machine) is no fault.
+    seen: list[float] = []
+    res = _run(tmp_path, _at(1.0, lambda s: (seen.append(s.watchdog_s), time.sleep(0.6))))
+    assert seen == [WATCHDOG_VIRTUAL_S]
+    assert res.outcome.status.state is RunState.completed, res.outcome.status
+
+
+def test_the_watchdog_guards_real_time_on_the_wall_clock_and_when_paced() -> None:
+    from bench.clock import VirtualClock, WallClock
+    from sim.devices import SimHardware
+    from sim.simulate import Plant
+
+    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0))
+    assert default_watchdog_s(WallClock()) == WATCHDOG_S
+    assert default_watchdog_s(VirtualClock(hw, pace=True)) == WATCHDOG_S
+    assert default_watchdog_s(VirtualClock(hw)) == WATCHDOG_VIRTUAL_S
+    assert WATCHDOG_S < 0.6 < WATCHDOG_VIRTUAL_S  # the pause above trips a real-time loop
 
 
 @pytest.mark.parametrize("transport", ["canopen", "analog"])
