@@ -79,6 +79,9 @@ class RigSection(_M):
     tick_s: Annotated[float, Field(gt=0, le=0.1)] = 1e-3
     seed: int = 0
     pace: bool = False  # virtual clock held to real time (reports deadline misses)
+    # The sequencer's loop watchdog (wall-clock stall that trips the run); None: by the
+    # clock, 0.5 s on the wall clock or paced, 5 s on unpaced virtual time.
+    loop_watchdog_s: Annotated[float, Field(gt=0, le=60)] | None = None
 
 
 class PlantSection(_M):

@@ -220,7 +220,9 @@ class Sequencer:
         self._on_row = on_row
         self._on_tick = on_tick
         self.clock = rig.clock
-        self.watchdog_s = default_watchdog_s(rig.clock) if watchdog_s is None else watchdog_s
+        if watchdog_s is None:  # the rig file's, else by the clock
+            watchdog_s = rig.config.rig.loop_watchdog_s or default_watchdog_s(rig.clock)
+        self.watchdog_s = watchdog_s
         self.limits = LimitMonitor(sequence.spec.limits)
         self.step = Step.SPIN_UP
         self.cond_i = 0

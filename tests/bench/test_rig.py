@@ -76,6 +76,9 @@ def write(tmp_path: Path, text: str) -> Path:
         (EMU_CAN, None),
         (GOOD.replace("[valve]\nbackend", "[valve]\nbackand"), "valve.backand"),
         (GOOD + "[io_unit]\nwatchdog_s = 0.0004\n", "io_unit.watchdog_s"),  # 0 ms on the wire
+        ("[rig]\nloop_watchdog_s = 0.0\n" + GOOD, "rig.loop_watchdog_s"),
+        ("[rig]\nloop_watchdog_s = 61\n" + GOOD, "rig.loop_watchdog_s"),
+        ("[rig]\nloop_watchdog_s = 2.0\n" + GOOD, None),
     ],
 )
 def test_bad_rig_names_file_and_key(tmp_path: Path, text: str, key: str | None) -> None:

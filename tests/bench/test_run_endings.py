@@ -209,6 +209,17 @@ def test_a_host_pause_does_not_trip_an_unpaced_simulated_run(tmp_path: Path) -> 
     assert res.outcome.status.state is RunState.completed, res.outcome.status
 
 
+def test_the_rig_file_sets_the_loop_watchdog(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.toml"
+    text = (Path(bench.rig.__file__).parent / "rigs" / "sim.toml").read_text("utf-8")
+    rig.write_text(text.replace("seed = 0", "seed = 0\nloop_watchdog_s = 0.3"), "utf-8")
+    seq = tmp_path / "seq.toml"
+    seq.write_text(SHORT, encoding="utf-8")
+    hook = _at(1.0, lambda _s: time.sleep(0.6))  # trips at 0.3 s, not at the sim's 5 s
+    res = run_sequence(seq, str(rig), out=tmp_path / "run.mcap", on_tick=hook)
+    _check_safe(res, RunState.tripped, "stalled for more than 0.3 s", EXIT_FAULT)
+
+
 def test_the_watchdog_guards_real_time_on_the_wall_clock_and_when_paced() -> None:
     from bench.clock import VirtualClock, WallClock
     from sim.devices import SimHardware

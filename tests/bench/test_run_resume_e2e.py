@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import bench.rig
 from bench.cli import app
 from bench.run import RunInputError, run_sequence
 from bench.sequence import load
@@ -83,8 +84,14 @@ def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(tmp_path: 
     seq.write_text(FIVE, encoding="utf-8")
     first = tmp_path / "first.mcap"
     launch = "import sys; from bench.cli import app; sys.argv[0] = 'harpoon-bench'; app()"
-    # Paced to the wall clock, so the kill lands mid-sweep whatever the machine's speed.
-    cmd = [sys.executable, "-c", launch, "run", str(seq), "--out", str(first), "--realtime"]
+    # Paced to the wall clock, so the kill lands mid-sweep whatever the machine's speed; the
+    # loop watchdog of an unpaced sim (5 s), so that a loaded CI host's pause cannot end the
+    # run before the kill.
+    rig = tmp_path / "rig.toml"
+    text = (Path(bench.rig.__file__).parent / "rigs" / "sim.toml").read_text("utf-8")
+    rig.write_text(text.replace("seed = 0", "seed = 0\nloop_watchdog_s = 5.0"), "utf-8")
+    cmd = [sys.executable, "-c", launch, "run", str(seq), "--rig", str(rig), "--out", str(first)]
+    cmd.append("--realtime")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     csv = first.with_suffix(".csv")
     deadline = time.monotonic() + 60.0
