@@ -24,7 +24,14 @@ from typing import Any
 
 from bench import rig as rigs
 from bench.sequence import Condition, Sequence, SequenceFileError, brake_settings, load
-from bench.sequencer import EXIT_ABORTED, Outcome, Sequencer, recorded_channels
+from bench.sequencer import (
+    EXIT_ABORTED,
+    WATCHDOG_S,
+    Outcome,
+    Sequencer,
+    default_watchdog_s,
+    recorded_channels,
+)
 from recordings import (
     Event,
     EventKind,
@@ -76,6 +83,22 @@ def default_path(sequence: Sequence, folder: Path = Path("runs")) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in sequence.name)
     return folder / f"{stamp}-{safe}.mcap"
+
+
+def _watchdog_warning(rig: rigs.Rig, watchdog_s: float | None) -> str:
+    """A warning when a real-time rig's file lengthens the loop watchdog past WATCHDOG_S.
+
+    Only the rig file's value: a caller's explicit watchdog_s is a choice made in code.
+    """
+    wd = rig.config.rig.loop_watchdog_s
+    if watchdog_s is not None or wd is None or wd <= WATCHDOG_S:
+        return ""
+    if default_watchdog_s(rig.clock) != WATCHDOG_S:
+        return ""
+    return (
+        f"loop watchdog {wd:g} s: on this real-time rig a stalled control loop trips only "
+        f"after {wd:g} s (the default is {WATCHDOG_S:g} s)"
+    )
 
 
 def remaining_conditions(sequence: Sequence, resume: Path) -> tuple[list[Condition], str]:
@@ -292,6 +315,9 @@ def run_sequence(
     cal_warning = the_rig.calibration_warning()  # older than [calibration] max_age_days
     if cal_warning:
         notify(f"warning: {cal_warning}")
+    wd_warning = _watchdog_warning(the_rig, watchdog_s)
+    if wd_warning:
+        notify(f"warning: {wd_warning}")
     recorder: Recorder | None = None
     rows_csv: _CsvRows | None = None
     live = None
@@ -315,6 +341,9 @@ def run_sequence(
             if cal_warning:
                 t_ns = the_rig.clock.now_ns()
                 recorder(Event(t_ns, EventKind.warning, "calibration age", detail=cal_warning))
+            if wd_warning:
+                t_ns = the_rig.clock.now_ns()
+                recorder(Event(t_ns, EventKind.warning, "loop watchdog", detail=wd_warning))
             for line in notes:
                 kind = EventKind.warning if line.startswith("warning") else EventKind.info
                 recorder(Event(the_rig.clock.now_ns(), kind, "brake setting", detail=line))

@@ -210,6 +210,7 @@ def _summary(
         f"bench time {o.bench_s:.2f} s in {o.wall_s:.2f} s wall "
         f"({o.bench_s / o.wall_s:.1f}x real time)"
         + (f", {o.deadline_misses} deadline misses" if realtime else "")
+        + f"; longest loop stall {o.longest_stall_s:.2f} s (watchdog {o.watchdog_s:g} s)"
     )
     safe = o.safe
     if safe.entered_ns >= 0:

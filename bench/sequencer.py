@@ -48,16 +48,17 @@ _STANDSTILL_RPM = 5.0
 _VALVE_SAFE_TIMEOUT_S = 1.0  # the pressure switch must show 'release' within this
 # The watchdog: a loop iteration that takes longer than this on the wall clock trips the run.
 # On the wall clock (real hardware) and a paced simulated rig (--realtime) it guards the
-# 1 ms loop; on an unpaced simulated rig nothing waits on the wall clock, so there it only
-# catches a hung loop and must not trip a run because the host paused for half a second.
+# 1 ms loop; on an unpaced simulated rig the loop's pace is not the wall clock's, so there
+# it only catches a hung loop and must not trip a run because a loaded host stretched a
+# tick (the emulated rig's links wait in wall time for their frames).
 WATCHDOG_S = 0.5
-WATCHDOG_VIRTUAL_S = 5.0
+WATCHDOG_UNPACED_S = 5.0
 
 
 def default_watchdog_s(clock: Clock) -> float:
     """The watchdog's threshold for a clock: WATCHDOG_S unless unpaced virtual time."""
     unpaced = isinstance(clock, VirtualClock) and not clock.pace
-    return WATCHDOG_VIRTUAL_S if unpaced else WATCHDOG_S
+    return WATCHDOG_UNPACED_S if unpaced else WATCHDOG_S
 
 
 class Step(StrEnum):
@@ -160,6 +161,11 @@ class Outcome:
     wall_s: float
     deadline_misses: int
     worst: dict[str, float] = field(default_factory=dict)  # largest |value| per limit
+    # The longest loop iteration the watchdog saw (wall time, in its 50 ms polls) and the
+    # threshold in force. Not recorded: wall time would make a simulated run's recording
+    # depend on the host.
+    longest_stall_s: float = 0.0
+    watchdog_s: float = 0.0
 
 
 def row_fields(cond: Condition, det: Detection | None) -> tuple[dict[str, float], dict[str, str]]:
@@ -221,8 +227,9 @@ class Sequencer:
         self._on_tick = on_tick
         self.clock = rig.clock
         if watchdog_s is None:  # the rig file's, else by the clock
-            watchdog_s = rig.config.rig.loop_watchdog_s or default_watchdog_s(rig.clock)
-        self.watchdog_s = watchdog_s
+            watchdog_s = rig.config.rig.loop_watchdog_s
+        self.watchdog_s = default_watchdog_s(rig.clock) if watchdog_s is None else watchdog_s
+        self.longest_stall_s = 0.0  # the longest loop iteration the watchdog saw (50 ms steps)
         self.limits = LimitMonitor(sequence.spec.limits)
         self.step = Step.SPIN_UP
         self.cond_i = 0
@@ -293,7 +300,10 @@ class Sequencer:
         self._watchdog_stop = threading.Event()
         watchdog.start()
         try:
-            self._event(EventKind.info, "start", f"{len(self.conditions)} conditions")
+            n, wd = len(self.conditions), self.watchdog_s
+            self._event(
+                EventKind.info, "start", f"{n} conditions", detail=f"loop watchdog {wd:g} s"
+            )
             if not self.conditions:
                 self._set_step(Step.DONE)
             else:
@@ -375,6 +385,8 @@ class Sequencer:
             wall_s=time.monotonic() - wall0,
             deadline_misses=self.clock.deadline_misses,
             worst=dict(self.limits.worst),
+            longest_stall_s=self.longest_stall_s,
+            watchdog_s=self.watchdog_s,
         )
 
     def _note_stop(self, stop: StopRequest) -> None:
@@ -394,6 +406,7 @@ class Sequencer:
         while not self._watchdog_stop.wait(0.05):
             if self._watchdog_armed and not self._in_safe:
                 stalled = time.monotonic() - self._beat
+                self.longest_stall_s = max(self.longest_stall_s, stalled)
                 if stalled > self.watchdog_s:
                     self.request_stop(
                         RunState.tripped,

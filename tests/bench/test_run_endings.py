@@ -25,7 +25,7 @@ from bench.sequencer import (
     EXIT_OK,
     EXIT_TRIPPED,
     WATCHDOG_S,
-    WATCHDOG_VIRTUAL_S,
+    WATCHDOG_UNPACED_S,
     Sequencer,
     default_watchdog_s,
 )
@@ -202,17 +202,22 @@ def test_watchdog(tmp_path: Path) -> None:
 
 def test_a_host_pause_does_not_trip_an_unpaced_simulated_run(tmp_path: Path) -> None:
     # On virtual time nothing waits on the wall clock: the watchdog only catches a hung loop
-    # (WATCHDOG_VIRTUAL_S), and a 0.6 s pause of the host (a loaded CI machine) is no fault.
+    # (WATCHDOG_UNPACED_S), and a 0.6 s pause of the host (a loaded CI machine) is no fault.
     seen: list[float] = []
     res = _run(tmp_path, _at(1.0, lambda s: (seen.append(s.watchdog_s), time.sleep(0.6))))
-    assert seen == [WATCHDOG_VIRTUAL_S]
+    assert seen == [WATCHDOG_UNPACED_S]
     assert res.outcome.status.state is RunState.completed, res.outcome.status
+    # The recording says which threshold was in force; the outcome, the pause it saw.
+    start = next(e for e in read(res.recording).events if e.name == "start")  # type: ignore[arg-type]
+    assert start.detail == f"loop watchdog {WATCHDOG_UNPACED_S:g} s"
+    assert res.outcome.watchdog_s == WATCHDOG_UNPACED_S
+    assert 0.55 <= res.outcome.longest_stall_s < WATCHDOG_UNPACED_S
 
 
 def test_the_rig_file_sets_the_loop_watchdog(tmp_path: Path) -> None:
     rig = tmp_path / "rig.toml"
-    text = (Path(bench.rig.__file__).parent / "rigs" / "sim.toml").read_text("utf-8")
-    rig.write_text(text.replace("seed = 0", "seed = 0\nloop_watchdog_s = 0.3"), "utf-8")
+    text = bench.rig.resolve("sim")[0].replace("seed = 0", "seed = 0\nloop_watchdog_s = 0.3")
+    rig.write_text(text, "utf-8")
     seq = tmp_path / "seq.toml"
     seq.write_text(SHORT, encoding="utf-8")
     hook = _at(1.0, lambda _s: time.sleep(0.6))  # trips at 0.3 s, not at the sim's 5 s
@@ -228,8 +233,30 @@ def test_the_watchdog_guards_real_time_on_the_wall_clock_and_when_paced() -> Non
     hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0))
     assert default_watchdog_s(WallClock()) == WATCHDOG_S
     assert default_watchdog_s(VirtualClock(hw, pace=True)) == WATCHDOG_S
-    assert default_watchdog_s(VirtualClock(hw)) == WATCHDOG_VIRTUAL_S
-    assert WATCHDOG_S < 0.6 < WATCHDOG_VIRTUAL_S  # the pause above trips a real-time loop
+    assert default_watchdog_s(VirtualClock(hw)) == WATCHDOG_UNPACED_S
+
+
+def test_a_real_time_rig_file_that_lengthens_the_watchdog_is_warned_of() -> None:
+    from types import SimpleNamespace
+
+    from bench.clock import VirtualClock, WallClock
+    from bench.run import _watchdog_warning
+    from sim.devices import SimHardware
+    from sim.simulate import Plant
+
+    def rig(clock: object, key: str) -> object:
+        cfg = bench.rig.parse(bench.rig.resolve("sim")[0].replace("seed = 0", key), "<t>")
+        return SimpleNamespace(config=cfg, clock=clock)
+
+    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0))
+    assert "loop watchdog 2 s" in _watchdog_warning(rig(WallClock(), "loop_watchdog_s = 2"), None)  # type: ignore[arg-type]
+    paced = VirtualClock(hw, pace=True)
+    assert "2 s" in _watchdog_warning(rig(paced, "loop_watchdog_s = 2"), None)  # type: ignore[arg-type]
+    assert _watchdog_warning(rig(WallClock(), "loop_watchdog_s = 0.3"), None) == ""  # type: ignore[arg-type]
+    assert _watchdog_warning(rig(WallClock(), "seed = 0"), None) == ""  # type: ignore[arg-type]
+    assert _watchdog_warning(rig(VirtualClock(hw), "loop_watchdog_s = 9"), None) == ""  # type: ignore[arg-type]
+    # A caller's explicit threshold is a choice made in code, not a rig file's surprise.
+    assert _watchdog_warning(rig(WallClock(), "loop_watchdog_s = 2"), 3.0) == ""  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("transport", ["canopen", "analog"])

@@ -88,8 +88,8 @@ def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(tmp_path: 
     # loop watchdog of an unpaced sim (5 s), so that a loaded CI host's pause cannot end the
     # run before the kill.
     rig = tmp_path / "rig.toml"
-    text = (Path(bench.rig.__file__).parent / "rigs" / "sim.toml").read_text("utf-8")
-    rig.write_text(text.replace("seed = 0", "seed = 0\nloop_watchdog_s = 5.0"), "utf-8")
+    text = bench.rig.resolve("sim")[0].replace("seed = 0", "seed = 0\nloop_watchdog_s = 5.0")
+    rig.write_text(text, "utf-8")
     cmd = [sys.executable, "-c", launch, "run", str(seq), "--rig", str(rig), "--out", str(first)]
     cmd.append("--realtime")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
