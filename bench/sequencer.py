@@ -161,9 +161,9 @@ class Outcome:
     wall_s: float
     deadline_misses: int
     worst: dict[str, float] = field(default_factory=dict)  # largest |value| per limit
-    # The longest loop iteration the watchdog saw (wall time, in its 50 ms polls) and the
-    # threshold in force. Not recorded: wall time would make a simulated run's recording
-    # depend on the host.
+    # The longest loop iteration the watchdog saw (wall time, in its 50 ms polls; not
+    # recorded, it would make a simulated run's recording depend on the host) and the
+    # threshold in force (recorded in the start event's detail).
     longest_stall_s: float = 0.0
     watchdog_s: float = 0.0
 
