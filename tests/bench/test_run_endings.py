@@ -201,8 +201,8 @@ def test_watchdog(tmp_path: Path) -> None:
 
 
 def test_a_host_pause_does_not_trip_an_unpaced_simulated_run(tmp_path: Path) -> None:
-    # On virtual time nothing waits on the wall clock: the watchdog only catches a hung loop
-    # (WATCHDOG_UNPACED_S), and a 0.6 s pause of the host (a loaded CI machine) is no fault.
+    # On unpaced virtual time the loop's pace is not the wall clock's: the watchdog only
+    # catches a hung loop (WATCHDOG_UNPACED_S), and a 0.6 s pause of a loaded host is no fault.
     seen: list[float] = []
     res = _run(tmp_path, _at(1.0, lambda s: (seen.append(s.watchdog_s), time.sleep(0.6))))
     assert seen == [WATCHDOG_UNPACED_S]
@@ -225,12 +225,18 @@ def test_the_rig_file_sets_the_loop_watchdog(tmp_path: Path) -> None:
     _check_safe(res, RunState.tripped, "stalled for more than 0.3 s", EXIT_FAULT)
 
 
-def test_the_watchdog_guards_real_time_on_the_wall_clock_and_when_paced() -> None:
-    from bench.clock import VirtualClock, WallClock
+def _sim_hardware():  # type: ignore[no-untyped-def]
+    """The shipped sim rig's plant as hardware, for clocks made in a test."""
     from sim.devices import SimHardware
     from sim.simulate import Plant
 
-    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0))
+    return SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0))
+
+
+def test_the_watchdog_guards_real_time_on_the_wall_clock_and_when_paced() -> None:
+    from bench.clock import VirtualClock, WallClock
+
+    hw = _sim_hardware()
     assert default_watchdog_s(WallClock()) == WATCHDOG_S
     assert default_watchdog_s(VirtualClock(hw, pace=True)) == WATCHDOG_S
     assert default_watchdog_s(VirtualClock(hw)) == WATCHDOG_UNPACED_S
@@ -241,14 +247,12 @@ def test_a_real_time_rig_file_that_lengthens_the_watchdog_is_warned_of() -> None
 
     from bench.clock import VirtualClock, WallClock
     from bench.run import _watchdog_warning
-    from sim.devices import SimHardware
-    from sim.simulate import Plant
 
     def rig(clock: object, key: str) -> object:
         cfg = bench.rig.parse(bench.rig.resolve("sim")[0].replace("seed = 0", key), "<t>")
         return SimpleNamespace(config=cfg, clock=clock)
 
-    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0))
+    hw = _sim_hardware()
     assert "loop watchdog 2 s" in _watchdog_warning(rig(WallClock(), "loop_watchdog_s = 2"), None)  # type: ignore[arg-type]
     paced = VirtualClock(hw, pace=True)
     assert "2 s" in _watchdog_warning(rig(paced, "loop_watchdog_s = 2"), None)  # type: ignore[arg-type]
