@@ -418,7 +418,7 @@ def live_cmd(
         typer.Option(
             "--operator",
             help="scripted (the rig hangs the masses: simulated rigs) or console (prompts) "
-            "[default: scripted on a simulated torque sensor, console on hardware].",
+            "\\[default: scripted on a simulated torque sensor, console on hardware].",
             show_default=False,
         ),
     ] = None,

@@ -68,10 +68,10 @@ def _fail(msg: str) -> None:
 def simulate_cmd(
     from_gear: Annotated[
         int | None,
-        typer.Option("--from-gear", help="Gear engaged at the start (1-3) [default: 1]."),
+        typer.Option("--from-gear", help="Gear engaged at the start (1-3) \\[default: 1]."),
     ] = None,
     to_gear: Annotated[
-        int | None, typer.Option("--to-gear", help="Target gear (1-3) [default: 2].")
+        int | None, typer.Option("--to-gear", help="Target gear (1-3) \\[default: 2].")
     ] = None,
     synchronizer: Annotated[
         Variant,
@@ -106,14 +106,14 @@ def simulate_cmd(
         float | None,
         typer.Option(
             "--motor-rpm",
-            help="Motor speed at the start (rpm) [default: 1800; rig: 500, as in Fig. 7.11].",
+            help="Motor speed at the start (rpm) \\[default: 1800; rig: 500, as in Fig. 7.11].",
         ),
     ] = None,
     dspeed_rpm: Annotated[
         float | None,
         typer.Option(
             "--dspeed-rpm",
-            help="Vehicle: speed-difference threshold that starts phase IV (rpm) [default: "
+            help="Vehicle: speed-difference threshold that starts phase IV (rpm) \\[default: "
             "10]. Rig: the speed difference set before the valve fires.",
         ),
     ] = None,
@@ -121,20 +121,20 @@ def simulate_cmd(
         float | None,
         typer.Option(
             "--spring-nm-per-rad",
-            help="Torque-spring stiffness k_rg of every gear (Nm/rad) [default: bilateral "
+            help="Torque-spring stiffness k_rg of every gear (Nm/rad) \\[default: bilateral "
             "2500 (Table 9.4); unilateral 10000/4000/2500 (Table 6.1); rig 1000].",
         ),
     ] = None,
     chamfer_deg: Annotated[
         float | None,
         typer.Option(
-            "--chamfer-deg", help="Dog-gear chamfer angle beta (beta_2) (deg) [default: 60]."
+            "--chamfer-deg", help="Dog-gear chamfer angle beta (beta_2) (deg) \\[default: 60]."
         ),
     ] = None,
     motor_inertia: Annotated[
         float | None,
         typer.Option(
-            "--motor-inertia", help="Motor inertia J_m (kg m2) [default: 0.04, Table 10.1]."
+            "--motor-inertia", help="Motor inertia J_m (kg m2) \\[default: 0.04, Table 10.1]."
         ),
     ] = None,
     profile: Annotated[
@@ -144,13 +144,13 @@ def simulate_cmd(
     demand_torque: Annotated[
         float | None,
         typer.Option(
-            "--demand-torque-nm", help="Demand torque T of eqs. 5.1 / 9.27 (Nm) [default: 80]."
+            "--demand-torque-nm", help="Demand torque T of eqs. 5.1 / 9.27 (Nm) \\[default: 80]."
         ),
     ] = None,
     torque_phase: Annotated[
         float | None,
         typer.Option(
-            "--torque-phase-s", help="Torque reduction/restoration time t_q1 (s) [default: 0.25]."
+            "--torque-phase-s", help="Torque reduction/restoration time t_q1 (s) \\[default: 0.25]."
         ),
     ] = None,
     no_restore: Annotated[

@@ -18,6 +18,8 @@ from typing import Annotated, NoReturn
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
+from rich.measure import Measurement
 from rich.table import Table
 
 from bench.term import error_text
@@ -151,7 +153,7 @@ def replay_cmd(
     """Print a summary of a run: conditions, status, result table (or show it in Rerun)."""
     rec = _load(run)
     if redetect_:
-        _print_redetect(rec)
+        _print_redetect(rec, as_json=as_json)
     elif as_json:
         typer.echo(json.dumps(rec.summary(), indent=2))
     else:
@@ -161,26 +163,64 @@ def replay_cmd(
     _exit_if_partial(rec)
 
 
-def _print_redetect(rec: Recording) -> None:
+def _print_redetect(rec: Recording, *, as_json: bool = False) -> None:
     from bench.redetect import redetect
 
     try:
         found = redetect(rec)
     except RecordingError as exc:
         _fail(str(exc))
+    if as_json:
+
+        def num(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
+        typer.echo(
+            json.dumps(
+                {
+                    "path": str(rec.path),
+                    "engagements": [
+                        {
+                            "condition": r.condition if r.condition >= 0 else None,
+                            "recorded_torque_peak_nm": num(r.recorded_peak_nm),
+                            "torque_peak_nm": num(r.detection.torque_peak_nm),
+                            "recorded_engaging_time_s": num(r.recorded_time_s),
+                            "engaging_time_s": num(r.detection.engaging_time_s),
+                        }
+                        for r in found
+                    ],
+                },
+                indent=2,
+            )
+        )
+        return
     t = Table(title=f"{rec.path}: engagement detection re-run on the replayed devices")
     for col in ("condition", "peak recorded", "peak again", "t_eng recorded", "t_eng again"):
         t.add_column(col, justify="right")
+    unmatched = 0
     for r in found:
         d = r.detection
+        unmatched += r.condition < 0
         t.add_row(
-            str(r.condition),
-            f"{r.recorded_peak_nm:.3f} Nm",
-            f"{d.torque_peak_nm:.3f} Nm",
-            f"{r.recorded_time_s * 1e3:.0f} ms",
-            f"{d.engaging_time_s * 1e3:.0f} ms",
+            str(r.condition) if r.condition >= 0 else "-",
+            _num_unit(r.recorded_peak_nm, ".3f", "Nm"),
+            _num_unit(d.torque_peak_nm, ".3f", "Nm"),
+            _num_unit(r.recorded_time_s * 1e3, ".0f", "ms"),
+            _num_unit(d.engaging_time_s * 1e3, ".0f", "ms"),
         )
-    Console().print(t)
+    out = Console()
+    out.print(t)
+    if unmatched:
+        out.print(
+            f"warning: {unmatched} of {len(found)} engagements have no recorded result row "
+            "(the recording holds none after their fire command)",
+            highlight=False,
+            markup=False,
+        )
+
+
+def _num_unit(v: float, fmt: str, unit: str) -> str:
+    return f"{v:{fmt}} {unit}" if math.isfinite(v) else "-"
 
 
 def _print_replay(rec: Recording) -> None:
@@ -198,15 +238,19 @@ def _print_replay(rec: Recording) -> None:
     names = sorted({k for r in rec.results for k in r.values})
     units = {k: u for r in rec.results for k, u in r.units.items() if u}
     table = Table(title="engagements")
-    table.add_column("#", justify="right")
+    table.add_column("#", justify="right", no_wrap=True)
     for n in names:
-        table.add_column(f"{n} [{units[n]}]" if n in units else n, justify="right")
-    table.add_column("verdict")
+        head = f"{n}\n{escape(f'[{units[n]}]')}" if n in units else n
+        table.add_column(head, justify="right", no_wrap=True)
+    table.add_column("verdict", no_wrap=True)
     for r in rec.results:
         cells = [_num(r.values.get(n)) for n in names]
-        verdict = {None: "-", True: "pass", False: f"[red]fail[/] {r.reason}"}[r.passed]
+        verdict = {None: "-", True: "pass", False: f"[red]fail[/] {escape(r.reason)}"}[r.passed]
         table.add_row(str(r.engagement), *cells, verdict)
-    out.print(table)
+    # Never cut a number to fit a narrow terminal: wider than the terminal, the lines wrap
+    # there, but every value stays whole (and whole in a file or a pipe).
+    wide = Measurement.get(out, out.options.update(width=10_000), table).maximum
+    (out if wide <= out.width else Console(width=wide)).print(table)
 
 
 def _num(v: float | None) -> str:

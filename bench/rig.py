@@ -19,15 +19,13 @@ from typing import Annotated, Any, Literal
 
 import can
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     field_validator,
     model_validator,
 )
 
 from bench.clock import Clock, VirtualClock, WallClock
-from bench.tomlfile import parse_model, read_text
+from bench.tomlfile import FileModel, FromList, parse_model, read_text
 from calibration.file import (
     DEFAULT_MAX_AGE_DAYS,
     CalibrationFile,
@@ -70,11 +68,7 @@ class RigFileError(ValueError):
     """A rig file that cannot be used; the message names the file and the key."""
 
 
-class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class RigSection(_M):
+class RigSection(FileModel):
     name: str = "rig"
     tick_s: Annotated[float, Field(gt=0, le=0.1)] = 1e-3
     seed: int = 0
@@ -84,7 +78,7 @@ class RigSection(_M):
     loop_watchdog_s: Annotated[float, Field(gt=0, le=60)] | None = None
 
 
-class PlantSection(_M):
+class PlantSection(FileModel):
     topology: Literal["vehicle", "rig"] = "vehicle"
     synchronizer: Literal["bilateral", "unilateral"] = "bilateral"
     params: str | None = None  # parameter file, relative to the rig file
@@ -96,12 +90,12 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 _STAND_IN = LinearCalibration()  # Table 7.1 read as a line: the stand-in and the sim's truth
 
 
-class CalibrationSection(_M):
+class CalibrationSection(FileModel):
     file: str | None = None  # calibration file (calibrate fit/live), relative to the rig file
     # The linear stand-in the driver applies when no file is given.
     gain_nm_per_v: Finite = _STAND_IN.gain_nm_per_v
     zero_v: Finite = _STAND_IN.zero_v
-    range_v: tuple[Finite, Finite] = _STAND_IN.range_v
+    range_v: Annotated[tuple[Finite, Finite], FromList] = _STAND_IN.range_v
     max_age_days: Annotated[float, Field(gt=0, allow_inf_nan=False)] = DEFAULT_MAX_AGE_DAYS
     # What the simulated gauge and telemetry really do (sim and emulated torque sensors
     # only), apart from what the driver applies, so a calibration has something to find.
@@ -126,14 +120,14 @@ class CalibrationSection(_M):
         return self
 
 
-class IoUnitSection(_M):
+class IoUnitSection(FileModel):
     port: str | None = None  # required when a device is on hardware
     baudrate: Annotated[int, Field(gt=0)] = 2_000_000
     timeout_s: Annotated[float, Field(gt=0, le=10)] = 0.25
     watchdog_s: Annotated[float, Field(ge=0.001, le=60)] = 0.25  # HEARTBEAT: whole ms, never 0
 
 
-class MotorSection(_M):
+class MotorSection(FileModel):
     backend: BackendName
     transport: Literal["canopen", "analog"] = "analog"
     ramp_rpm_per_s: Annotated[float, Field(gt=0)] = 2000.0
@@ -162,19 +156,19 @@ class MotorSection(_M):
         return v
 
 
-class ValveSection(_M):
+class ValveSection(FileModel):
     backend: BackendName
     delay_s: Annotated[float, Field(ge=0, le=1)] = VALVE_DELAY_S
     rise_s: Annotated[float, Field(gt=0, le=1)] = VALVE_RISE_S
 
 
-class EncoderSection(_M):
+class EncoderSection(FileModel):
     backend: BackendName
     channel: Annotated[int, Field(ge=0, le=7)] = 0
     speed_window_s: Annotated[float, Field(gt=0, le=1)] = 0.01
 
 
-class TorqueSection(_M):
+class TorqueSection(FileModel):
     backend: BackendName
     channel: Annotated[int, Field(ge=0, le=7)] = 0
     sample_rate_hz: Annotated[float, Field(gt=0, le=100_000)] = 10_000.0
@@ -182,7 +176,7 @@ class TorqueSection(_M):
     stale_after_s: Annotated[float, Field(gt=0, le=10)] = 0.01
 
 
-class RigConfig(_M):
+class RigConfig(FileModel):
     rig: RigSection = RigSection()
     plant: PlantSection = PlantSection()
     calibration: CalibrationSection = CalibrationSection()
@@ -522,7 +516,10 @@ def build(cfg: RigConfig, source: str = "<config>", base: Path | None = None) ->
     try:
         for dev in ("motor", "valve", "encoder", "torque_sensor"):
             backend = BACKENDS[getattr(cfg, dev).backend]
-            devices[dev] = getattr(backend, dev)(ctx)
+            try:
+                devices[dev] = getattr(backend, dev)(ctx)
+            except ValueError as e:  # a value the device refuses with this rig's tick
+                raise RigFileError(f"{source}: {e}") from e
     except BaseException:
         for fn in reversed(closers):
             fn()
@@ -577,4 +574,7 @@ def _make_hardware(cfg: RigConfig, source: str, base: Path) -> SimHardware:
         )  # fmt: skip
     except ValueError as e:
         raise RigFileError(f"{source}: plant: {e}") from e
-    return SimHardware(plant, tick_s=cfg.rig.tick_s, seed=cfg.rig.seed)
+    try:
+        return SimHardware(plant, tick_s=cfg.rig.tick_s, seed=cfg.rig.seed)
+    except ValueError as e:  # a tick that is no whole number of the plant's steps
+        raise RigFileError(f"{source}: rig: {e}") from e

@@ -79,10 +79,19 @@ class RunResult:
 
 
 def default_path(sequence: Sequence, folder: Path = Path("runs")) -> Path:
-    """./runs/<date>-<time>-<sequence>.mcap (a new name every second)."""
+    """./runs/<date>-<time>-<sequence>.mcap, with -2, -3, ... if that name is taken.
+
+    Taken: the recording or its result CSV exists. Two runs started in the same second
+    and racing for one name are kept apart by the exclusive creation of the files.
+    """
     stamp = time.strftime("%Y%m%d-%H%M%S")
     safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in sequence.name)
-    return folder / f"{stamp}-{safe}.mcap"
+    path = folder / f"{stamp}-{safe}.mcap"
+    n = 1
+    while path.exists() or path.with_suffix(".csv").exists():
+        n += 1
+        path = folder / f"{stamp}-{safe}-{n}.mcap"
+    return path
 
 
 def _watchdog_warning(rig: rigs.Rig, watchdog_s: float | None) -> str:
@@ -235,7 +244,8 @@ class _CsvRows:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._f = open(path, "w", newline="", encoding="utf-8")  # closed in close()
+        # "x": never over another run's rows (a run that took the name since the check).
+        self._f = open(path, "x", newline="", encoding="utf-8")  # closed in close()
         self._w = csv.writer(self._f)
         self._w.writerow(CSV_FIELDS)
         self._f.flush()
@@ -306,8 +316,9 @@ def run_sequence(
         if path.suffix != ".mcap":
             raise RunInputError(f"--out {path}: a recording ends in .mcap")
         path.parent.mkdir(parents=True, exist_ok=True)
-        if path.exists():
-            raise RunInputError(f"--out {path}: exists already; a run never overwrites one")
+        for p in (path, path.with_suffix(".csv")):  # the result rows go beside it
+            if p.exists():
+                raise RunInputError(f"--out {path}: {p} exists already; a run never overwrites one")
     try:
         the_rig = rigs.build(cfg, source, base)
     except rigs.RigFileError as exc:
@@ -330,14 +341,35 @@ def run_sequence(
             except RecordingError as exc:
                 raise RunInputError(f"--view: {exc}") from None
         if path is not None:
-            recorder = Recorder(path, _metadata(the_rig, seq, source, resumed_from)).start()
+            meta = _metadata(the_rig, seq, source, resumed_from)
+            for attempt in range(5):
+                try:  # both created exclusively: never over a run that raced for the name
+                    rows_csv = _CsvRows(path.with_suffix(".csv"))
+                    recorder = Recorder(path, meta).start()
+                    break
+                except (OSError, RecordingError) as exc:
+                    if rows_csv is not None:
+                        rows_csv.close()
+                        rows_csv.path.unlink(missing_ok=True)
+                        rows_csv = None
+                    if (
+                        out is None
+                        and attempt < 4
+                        and (path.exists() or isinstance(exc, FileExistsError))
+                    ):
+                        path = default_path(seq)  # the default name was taken meanwhile
+                        continue
+                    why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+                    raise RunInputError(
+                        f"--out {path}: cannot create the recording: {why}"
+                    ) from None
+            assert recorder is not None
             recorder.attach("rig.toml", text.encode("utf-8"), "application/toml")
             recorder.attach("sequence.toml", seq.text.encode("utf-8"), "application/toml")
             cal = the_rig.torque_sensor.calibration
             to_json = getattr(cal, "to_json", None)
             if callable(to_json):
                 recorder.attach("calibration.json", str(to_json()).encode(), "application/json")
-            rows_csv = _CsvRows(path.with_suffix(".csv"))
             if cal_warning:
                 t_ns = the_rig.clock.now_ns()
                 recorder(Event(t_ns, EventKind.warning, "calibration age", detail=cal_warning))

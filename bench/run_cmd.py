@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 from rich.console import Console, Group
 from rich.live import Live
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
@@ -56,7 +57,7 @@ def _f(v: float, fmt: str, unit: str) -> str:
 
 def _add(table: Table, row: ResultRow) -> None:
     v = row.values
-    verdict = "[green]pass[/]" if row.passed else f"[red]FAIL[/] {row.reason}"
+    verdict = "[green]pass[/]" if row.passed else f"[red]FAIL[/] {escape(row.reason)}"
     table.add_row(
         f"{int(v['condition'])}",
         _f(v["motor_rpm"], ".0f", "rpm"),
@@ -78,7 +79,7 @@ def register(app: typer.Typer) -> None:
             str | None,
             typer.Argument(
                 help="Sequence file (TOML, docs/sequences.md) or a shipped name "
-                f"({', '.join(SHIPPED_SEQUENCES)}) [default: thesis-rig, the thesis's rig "
+                f"({', '.join(SHIPPED_SEQUENCES)}) \\[default: thesis-rig, the thesis's rig "
                 "study: 500 rpm with 10-55 rpm, 200 and 300 rpm with 35 rpm].",
                 show_default=False,
             ),
@@ -97,7 +98,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--out",
                 help="Recording to write (.mcap); the result CSV goes beside it "
-                "[default: ./runs/<date>-<time>-<sequence>.mcap].",
+                "\\[default: ./runs/<date>-<time>-<sequence>.mcap].",
                 show_default=False,
             ),
         ] = None,
@@ -128,7 +129,7 @@ def register(app: typer.Typer) -> None:
             bool,
             typer.Option(
                 "--view",
-                help='Stream the run live to a spawned Rerun viewer (pip install ".[viewer]").',
+                help='Stream the run live to a spawned Rerun viewer (pip install ".\\[viewer]").',
             ),
         ] = False,
     ) -> None:

@@ -14,11 +14,11 @@ import math
 import random
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from bench.tomlfile import parse_model, read_text
+from bench.tomlfile import FileModel, FromList, parse_model, read_text
 
 SHIPPED = ("thesis-rig",)
 DEFAULT = "thesis-rig"
@@ -29,11 +29,7 @@ class SequenceFileError(ValueError):
     """A sequence file that cannot be used; the message names the file and the key."""
 
 
-class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Steps(_M):
+class Steps(FileModel):
     """Settings of the engagement cycle, in the order the steps run.
 
     spin_up -> wait_stable -> release -> set_dspeed -> arm -> fire -> detect -> hold ->
@@ -65,7 +61,7 @@ def _check_brake(v: float | None) -> None:
         )
 
 
-class Conditions(_M):
+class Conditions(FileModel):
     """Conditions of every engagement unless a sweep states its own.
 
     brake_field_current_a: the eddy-current brake's field current (A). The operator sets
@@ -81,7 +77,7 @@ class Conditions(_M):
         return self
 
 
-class Sweep(_M):
+class Sweep(FileModel):
     """Conditions: every combination of the lists, each repeated ``repeats`` times."""
 
     motor_rpm: list[float] = Field(min_length=1)
@@ -105,14 +101,14 @@ class Sweep(_M):
         return self
 
 
-class Order(_M):
+class Order(FileModel):
     """Run the conditions in file order, or shuffled with a seed."""
 
     randomize: bool = False
     seed: int = 0
 
 
-class Limit(_M):
+class Limit(FileModel):
     """Warning, alarm and trip levels of one quantity (any may be left out)."""
 
     warning: float | None = None
@@ -133,7 +129,7 @@ class Limit(_M):
         return self
 
 
-class Limits(_M):
+class Limits(FileModel):
     """Limits on what the run measures (absolute values)."""
 
     motor_speed_rpm: Limit = Limit(warning=2500.0, alarm=3000.0, trip=3500.0)
@@ -143,11 +139,11 @@ class Limits(_M):
     valve_response_s: Limit = Limit(warning=0.1, alarm=0.15, trip=0.3)
 
 
-class Criteria(_M):
+class Criteria(FileModel):
     """What one engagement must meet to pass."""
 
     must_engage: bool = True
-    torque_peak_nm: tuple[float, float] | None = None  # the band [low, high]
+    torque_peak_nm: Annotated[tuple[float, float], FromList] | None = None  # the band [low, high]
     max_engaging_time_s: float | None = Field(None, gt=0)
 
     @model_validator(mode="after")
@@ -159,12 +155,12 @@ class Criteria(_M):
         return self
 
 
-class SequenceInfo(_M):
+class SequenceInfo(FileModel):
     name: str = Field(min_length=1)
     description: str = ""
 
 
-class SequenceFile(_M):
+class SequenceFile(FileModel):
     """A whole sequence file."""
 
     sequence: SequenceInfo

@@ -19,18 +19,16 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Field,
     field_validator,
     model_validator,
 )
 
-from bench.tomlfile import parse_model, read_text
+from bench.tomlfile import FileModel, FromList, parse_model, read_text
 from sim import ParameterError, Params, Scenario
 from sim import layout as L
 from sim.params import SECTIONS, override
@@ -97,19 +95,15 @@ def known_factors_text() -> str:
     return ", ".join(FACTOR_NAMES)
 
 
-class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
 Value = float | int | bool | str | list[int]
 
 
-class Factor(_M):
+class Factor(FileModel):
     """One factor: a list of values, or a range [low, high] (``steps`` levels on a grid)."""
 
     name: str
     values: list[Value] | None = Field(None, min_length=1)
-    range: tuple[float, float] | None = None
+    range: Annotated[tuple[float, float], FromList] | None = None
     steps: int | None = Field(None, ge=1, le=GRID_LIMIT)
     log: bool = False
 
@@ -171,7 +165,7 @@ def _plain(v: Any) -> Any:
     return v
 
 
-class Sampling(_M):
+class Sampling(FileModel):
     """How the factors become points."""
 
     method: Literal["grid", "lhs", "random"] = "grid"
@@ -185,7 +179,7 @@ class Sampling(_M):
         return self
 
 
-class Outputs(_M):
+class Outputs(FileModel):
     """What to keep of each point: metrics in the table, channels in an NPZ per point."""
 
     metrics: list[str] = Field(default_factory=lambda: list(DEFAULT_METRICS), min_length=1)
@@ -210,12 +204,12 @@ class Outputs(_M):
         return channels
 
 
-class StudyInfo(_M):
+class StudyInfo(FileModel):
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
 
 
-class StudyFile(_M):
+class StudyFile(FileModel):
     """A whole study file."""
 
     study: StudyInfo

@@ -13,9 +13,28 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, BeforeValidator, ConfigDict, ValidationError
 
 M = TypeVar("M", bound=BaseModel)
+
+
+class FileModel(BaseModel):
+    """Base of the file models: unknown keys refused, and no value taken by coercion.
+
+    Strict: `hold_s = true` or `repeats = "2"` is an error, not 1 s or two repeats; an
+    integer where a number is asked for is a number. A TOML array for a tuple field
+    (a band, a range) goes through FromList.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+def _list_to_tuple(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v
+
+
+FromList = BeforeValidator(_list_to_tuple)
+"""For `Annotated[tuple[...], FromList]`: TOML has arrays, not tuples; strict wants tuples."""
 
 
 def read_text(

@@ -109,7 +109,12 @@ class Recorder:
         """Create the file, write header, schemas, metadata and ``running``; start the thread."""
         if self._thread is not None:
             raise RecordingError(f"{self.path}: recorder already started")
-        self._file = open(self.path, "wb")  # closed in _finish
+        try:  # "x": a recording is never written over, even by a run that raced for the name
+            self._file = open(self.path, "xb")  # closed in _finish
+        except FileExistsError:
+            raise RecordingError(
+                f"{self.path}: exists already; a recording is never overwritten"
+            ) from None
         w = Writer(
             self._file,
             chunk_size=self._chunk_size,

@@ -107,7 +107,9 @@ def test_the_rows_record_each_engagements_brake_setting_and_replay_shows_it(
     assert [line.split(",")[col] for line in csv[1:]] == ["0.15", "0.15", "0", "0"]
     res = runner.invoke(app, ["replay", str(swept)], env={"COLUMNS": "250"})
     assert res.exit_code == 0, res.output
-    assert "brake_field_current_a [A]" in res.output
+    # Headers are the name over its unit in brackets, printed, not taken as rich markup.
+    assert "brake_field_current_a" in res.output
+    assert "[A]" in res.output and "[rpm]" in res.output and "[Nm]" in res.output
     assert "0.15" in res.output
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 from pathlib import Path
 
@@ -56,9 +57,15 @@ def test_replay_json_has_status_channels_and_results(run: Path) -> None:
 
 
 def test_replay_and_info_print_tables(run: Path) -> None:
-    res = runner.invoke(app, ["replay", str(run)])
+    res = runner.invoke(app, ["replay", str(run)], env={"COLUMNS": "80"})
     assert res.exit_code == 0, res.output
-    assert "completed" in res.stdout and "torque_peak_nm [Nm]" in res.stdout
+    assert "completed" in res.stdout and "torque_peak_nm" in res.stdout
+    assert "[Nm]" in res.stdout and "[rpm]" in res.stdout  # units, not taken as markup
+    # On an 80-column terminal the table grows wider rather than cut a number.
+    for row in read(run).results:
+        for v in row.values.values():
+            if math.isfinite(v):
+                assert f"{v:.6g}" in res.stdout, (v, res.stdout)
     res = runner.invoke(app, ["info", str(run)])
     assert res.exit_code == 0, res.output
     assert "/plant/sleeve_travel_mm" in res.stdout and "10000 Hz" in res.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -60,3 +61,18 @@ def test_cli_replay_redetect(tmp_path: Path) -> None:
         t_eng = f"{r.values['engaging_time_s'] * 1e3:.0f} ms"
         want.append((str(int(r.values["condition"])), peak, peak, t_eng, t_eng))
     assert table == want
+
+
+def test_cli_replay_redetect_json() -> None:
+    sample = path("engagements-500rpm.mcap")
+    res = runner.invoke(app, ["replay", str(sample), "--redetect", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    rows = read(sample).results
+    assert [e["condition"] for e in data["engagements"]] == [
+        int(r.values["condition"]) for r in rows
+    ]
+    for e, r in zip(data["engagements"], rows, strict=True):
+        assert e["recorded_torque_peak_nm"] == r.values["torque_peak_nm"]
+        assert e["torque_peak_nm"] == pytest.approx(r.values["torque_peak_nm"])
+        assert e["engaging_time_s"] == pytest.approx(r.values["engaging_time_s"])

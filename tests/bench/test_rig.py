@@ -11,6 +11,8 @@ from typer.testing import CliRunner
 from bench import rig as rigmod
 from bench.cli import app
 
+runner = CliRunner()
+
 GOOD = """
 [motor]
 backend = "sim"
@@ -79,6 +81,9 @@ def write(tmp_path: Path, text: str) -> Path:
         ("[rig]\nloop_watchdog_s = 0.0\n" + GOOD, "rig.loop_watchdog_s"),
         ("[rig]\nloop_watchdog_s = 61\n" + GOOD, "rig.loop_watchdog_s"),
         ("[rig]\nloop_watchdog_s = 2.0\n" + GOOD, None),
+        ('[rig]\npace = "yes"\n' + GOOD, "rig.pace"),  # no value taken by coercion
+        ('[rig]\nseed = "7"\n' + GOOD, "rig.seed"),
+        ("[calibration]\nrange_v = [0, 5]\n" + GOOD, None),  # integers are numbers
     ],
 )
 def test_bad_rig_names_file_and_key(tmp_path: Path, text: str, key: str | None) -> None:
@@ -149,3 +154,27 @@ def test_emulated_analog_motor_still_works(tmp_path: Path) -> None:
             r.clock.wait_until(r.clock.now_ns() + r.clock.tick_ns)
             r.service()
         assert r.motor.read().speed_rpm > 100.0
+
+
+@pytest.mark.parametrize(
+    ("text", "expect"),
+    [
+        ("[rig]\ntick_s = 0.00103\n" + GOOD, "rig: tick_s = 0.00103: must be a whole number"),
+        (
+            GOOD.replace("[torque_sensor]", "[torque_sensor]\nsample_rate_hz = 3333.0"),
+            "sample_rate_hz = 3333.0: must give a whole number of samples",
+        ),
+    ],
+)
+def test_values_the_simulated_devices_refuse_are_rig_file_errors(
+    tmp_path: Path, text: str, expect: str
+) -> None:
+    # Valid on their own, refused with the rig's tick: a RigFileError (exit 2), not a
+    # traceback.
+    p = write(tmp_path, text)
+    cfg = rigmod.parse(p.read_text(), str(p))
+    with pytest.raises(rigmod.RigFileError) as e:
+        rigmod.build(cfg, str(p), tmp_path)
+    assert str(e.value).startswith(f"{p}: ") and expect in str(e.value)
+    res = runner.invoke(app, ["rig", "check", str(p)])
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output

@@ -314,6 +314,31 @@ def test_bad_inputs_are_refused_before_anything_moves(tmp_path: Path) -> None:
     with pytest.raises(RunInputError, match="exists already"):
         run_sequence(None, "sim", out=tmp_path / "x.mcap")
     assert not (tmp_path / "x.csv").exists()
+    # The result CSV beside the recording is never written over either, nor a folder there.
+    (tmp_path / "y.csv").write_text("someone's rows\n")
+    (tmp_path / "z.csv").mkdir()
+    for name in ("y", "z"):
+        with pytest.raises(RunInputError, match=rf"{name}\.csv exists already"):
+            run_sequence(None, "sim", out=tmp_path / f"{name}.mcap")
+        assert not (tmp_path / f"{name}.mcap").exists()
+    assert (tmp_path / "y.csv").read_text() == "someone's rows\n"
+
+
+def test_the_default_name_is_never_one_taken(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from bench.run import default_path
+    from bench.sequence import load
+
+    seq = load()
+    monkeypatch.setattr("bench.run.time.strftime", lambda _fmt: "20261214-120000")
+    first = default_path(seq, tmp_path)
+    assert first.name == "20261214-120000-thesis-rig.mcap"
+    first.with_suffix(".csv").write_text("")  # the CSV alone takes the name
+    second = default_path(seq, tmp_path)
+    assert second.name == "20261214-120000-thesis-rig-2.mcap"
+    second.write_bytes(b"")
+    assert default_path(seq, tmp_path).name == "20261214-120000-thesis-rig-3.mcap"
 
 
 def test_csv_beside_the_recording_holds_every_row(tmp_path: Path) -> None:

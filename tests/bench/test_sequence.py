@@ -101,6 +101,13 @@ SWEPT = "dspeed_rpm = [10.0]\nbrake_field_current_a"
             "sweep.0: brake_field_current_a: -1.0",
         ),
         (("dspeed_rpm = [10.0, 20.0]", f"{SWEPT} = []"), "sweep.0.brake_field_current_a"),
+        # No value is taken by coercion: a bool or a string where a number is asked for
+        # (a 1 s hold, two repeats) and a string where a bool is (the criterion off).
+        (("[[sweep]]", "[steps]\nhold_s = true\n[[sweep]]"), "steps.hold_s: Input should be"),
+        (("dspeed_rpm = [10.0, 20.0]", 'dspeed_rpm = ["20"]'), "sweep.0.dspeed_rpm.0"),
+        (("dspeed_rpm = [10.0, 20.0]", 'dspeed_rpm = [20.0]\nrepeats = "2"'), "repeats"),
+        (("[[sweep]]", '[criteria]\nmust_engage = "off"\n[[sweep]]'), "criteria.must_engage"),
+        (("[[sweep]]", '[order]\nrandomize = "yes"\n[[sweep]]'), "order.randomize"),
     ],
 )
 def test_bad_files_name_the_file_and_the_key(change: tuple[str, str], expect: str) -> None:
@@ -109,6 +116,15 @@ def test_bad_files_name_the_file_and_the_key(change: tuple[str, str], expect: st
         parse(text, "bad.toml")
     assert "bad.toml" in str(err.value)
     assert expect in str(err.value)
+
+
+def test_integers_are_numbers_and_arrays_are_bands() -> None:
+    text = MINIMAL.replace(
+        "[[sweep]]", "[steps]\nhold_s = 1\n[criteria]\ntorque_peak_nm = [5, 50]\n[[sweep]]"
+    )
+    seq = parse(text, "ok.toml")
+    assert seq.spec.steps.hold_s == 1.0 and isinstance(seq.spec.steps.hold_s, float)
+    assert seq.spec.criteria.torque_peak_nm == (5.0, 50.0)
 
 
 def test_missing_and_broken_files(tmp_path: Path) -> None:

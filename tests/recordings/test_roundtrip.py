@@ -220,6 +220,14 @@ def test_recorder_rejects_bad_settings_and_use_after_close(tmp_path: Path) -> No
         r(SignalBlock("x", "V", np.array([-1]), np.array([1.0])))
 
 
+def test_a_recorder_never_writes_over_a_file(tmp_path: Path) -> None:
+    taken = tmp_path / "taken.mcap"
+    taken.write_bytes(b"another run")
+    with pytest.raises(RecordingError, match="exists already"):
+        Recorder(taken, Metadata()).start()
+    assert taken.read_bytes() == b"another run"
+
+
 def test_signal_block_validates_its_arrays() -> None:
     with pytest.raises(ValueError, match="one length"):
         SignalBlock("x", "V", np.arange(3), np.arange(2.0))
