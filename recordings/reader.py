@@ -270,6 +270,16 @@ def read(
     for topic in meta.channels:
         if topic not in found:
             problems.append(f"channel {topic}: in the run's channel list, but not in the file")
+    # The recorder writes the run record and registers both topics before any sample: a
+    # file without them lost its provenance, or its events or result rows, not just a tail.
+    if not any(m.name == codec.RUN_RECORD for m in w.metadata):
+        problems.append(
+            f"no run record ({codec.RUN_RECORD} metadata): the run's provenance and channel "
+            "list are unknown"
+        )
+    for topic, what in ((codec.EVENTS_TOPIC, "events"), (codec.RESULTS_TOPIC, "result rows")):
+        if topic not in found:
+            problems.append(f"topic {topic}: not in the file; the run's {what} are lost")
     if w.summary_counts is not None:
         lost = {
             w.channels[cid].topic: (n - w.counts.get(cid, 0), n)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import Writer
 
 from recordings import (
     Event,
@@ -190,6 +191,44 @@ def test_a_channel_of_the_run_record_missing_from_the_file_is_a_problem(tmp_path
         "channel /signals/torque_v: in the run's channel list, but not in the file"
     ]
     assert got.partial and "torque_v" not in got.signals
+
+
+@pytest.mark.parametrize(
+    ("drop", "problem"),
+    [
+        ("/results", "topic /results: not in the file; the run's result rows are lost"),
+        ("/events", "topic /events: not in the file; the run's events are lost"),
+    ],
+)
+def test_a_recording_without_its_events_or_results_topic_is_partial(
+    tmp_path: Path, drop: str, problem: str
+) -> None:
+    path = tmp_path / "run.mcap"
+    write_run(path)
+    assert read(path).problems == []
+    got = read(rewrite(path, tmp_path / "cut.mcap", drop={drop}))
+    assert got.problems == [problem] and got.partial
+
+
+def test_a_recording_without_its_run_record_is_partial(tmp_path: Path) -> None:
+    # What `recover` makes of a file cut inside its run metadata: ours by its header and
+    # schemas, finished, but with no provenance.
+    path = tmp_path / "run.mcap"
+    write_run(path)
+    bare = tmp_path / "bare.mcap"
+    with open(path, "rb") as f, open(bare, "wb") as out:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(out)
+        w.start(library=reader.get_header().library)
+        ids = {i: w.register_schema(s.name, s.encoding, s.data) for i, s in summary.schemas.items()}
+        for c in summary.channels.values():
+            w.register_channel(c.topic, c.message_encoding, ids[c.schema_id], c.metadata)
+        w.finish()
+    got = read(bare)
+    assert got.finished and got.partial
+    assert any(p.startswith("no run record (harpoon.run metadata)") for p in got.problems)
 
 
 def test_a_unit_change_mid_run_fails_loudly(tmp_path: Path) -> None:

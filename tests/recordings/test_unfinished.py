@@ -53,7 +53,9 @@ def test_a_truncated_file_reads_as_a_prefix_and_unfinished(
     assert fixed == default_output(cut)
     again = read(fixed)
     assert again.finished
-    assert all("no samples" in p for p in again.problems)
+    # What the cut took is said: channels without samples, and (a cut inside the first
+    # chunk, which holds the channel records) the events and results topics.
+    assert all("no samples" in p or "not in the file" in p for p in again.problems)
     assert again.status.state is RunState.crashed
     assert f"last recorded status: {last}" in again.status.reason
     assert {c.topic: len(c) for c in again.channels()} == {c.topic: len(c) for c in rec.channels()}
