@@ -44,7 +44,12 @@ class LimitMonitor:
             for name, lim in self._limits.items()
         }
         self.tripped: Crossing | None = None
-        self.worst: dict[str, float] = dict.fromkeys(self._limits, 0.0)
+        # -1: never checked (a magnitude is >= 0), so the every-tick update stays one test.
+        self.worst: dict[str, float] = dict.fromkeys(self._limits, -1.0)
+
+    def largest(self) -> dict[str, float]:
+        """The largest magnitude checked of each quantity, NaN for one never checked."""
+        return {q: v if v >= 0.0 else math.nan for q, v in self.worst.items()}
 
     def check(self, quantity: str, value: float) -> list[Crossing]:
         """Check one value (its magnitude); return the levels newly crossed, lowest first."""

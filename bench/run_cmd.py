@@ -13,6 +13,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from bench import rig as rigs
 from bench.run import RunInputError, RunResult, run_sequence
 from bench.sequence import SHIPPED as SHIPPED_SEQUENCES
 from bench.sequencer import (
@@ -26,7 +27,7 @@ from bench.sequencer import (
     Sequencer,
 )
 from bench.term import error_text
-from recordings import ResultRow
+from recordings import ResultRow, RunState
 
 EXIT_CODES = f"""Exit codes: {EXIT_OK} completed, every engagement passed; {EXIT_FAILED_CRITERIA}
 completed, some engagement failed its criteria; {EXIT_BAD_INPUT} bad input (sequence, rig or
@@ -168,8 +169,13 @@ def register(app: typer.Typer) -> None:
                 progress.update(task, bench=seq.clock.now_ns() / 1e9)
 
         rig_name = "sim" if dry_run else rig
-        if dry_run and rig not in ("sim",):
-            console.print(f"dry run: on the simulated rig instead of {rig}")
+        if dry_run:
+            problem = _dry_run_problem(rig, out, view)
+            if problem:
+                console.print(error_text(problem))
+                raise typer.Exit(EXIT_BAD_INPUT)
+            if rig != "sim":
+                console.print(f"dry run: on the simulated rig instead of {rig} (its file checked)")
         try:
             result = run_sequence(
                 sequence,
@@ -193,6 +199,20 @@ def register(app: typer.Typer) -> None:
             live.stop()
         _summary(out_console, console, table, result, dry_run, realtime)
         raise typer.Exit(result.outcome.exit_code)
+
+
+def _dry_run_problem(rig: str, out: Path | None, view: bool) -> str:
+    """Why a dry run cannot go as asked ("" if it can): it writes nothing, shows nothing,
+    and still checks the rig file it stands in for."""
+    if out is not None:
+        return f"--out {out}: a dry run writes no recording; drop --out or --dry-run"
+    if view:
+        return "--view: a dry run shows nothing live; drop --view or --dry-run"
+    try:
+        rigs.parse(*rigs.resolve(rig))
+    except rigs.RigFileError as exc:
+        return str(exc)
+    return ""
 
 
 def _summary(
@@ -229,12 +249,26 @@ def _summary(
         for name, worst in o.worst.items():
             lim = getattr(spec, name)
             lv = [lim.warning, lim.alarm, lim.trip]
-            margin = "-" if lim.trip is None else f"{100 * (1 - worst / lim.trip):.0f} %"
+            seen = math.isfinite(worst)  # NaN: never measured (no engagement got that far)
+            margin = (
+                "-" if lim.trip is None or not seen else f"{100 * (1 - worst / lim.trip):.0f} %"
+            )
             limits.add_row(
-                name, f"{worst:.4g}", *["-" if x is None else f"{x:g}" for x in lv], margin
+                name,
+                f"{worst:.4g}" if seen else "-",
+                *["-" if x is None else f"{x:g}" for x in lv],
+                margin,
             )
         out.print(limits)
-        out.print(f"dry run: expect about {o.bench_s:.0f} s on the real rig for this sequence")
+        if o.status.state is RunState.completed:
+            out.print(f"dry run: expect about {o.bench_s:.0f} s on the real rig for this sequence")
+        else:
+            out.print(
+                f"dry run: ended {o.status.state.value} after {o.bench_s:.1f} s of bench time, "
+                f"{len(o.rows)} of {len(r.conditions)} engagements: fix that before the real "
+                "rig; the duration to expect is not known",
+                markup=False,
+            )
     if r.recording is not None:
         out.print(f"recording: {r.recording}")
         out.print(f"results:   {r.csv}")

@@ -384,7 +384,7 @@ class Sequencer:
             bench_s=(self.t_ns - t_start) / NS,
             wall_s=time.monotonic() - wall0,
             deadline_misses=self.clock.deadline_misses,
-            worst=dict(self.limits.worst),
+            worst=self.limits.largest(),
             longest_stall_s=self.longest_stall_s,
             watchdog_s=self.watchdog_s,
         )

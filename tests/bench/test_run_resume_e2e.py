@@ -146,6 +146,35 @@ def test_cli_run_dry_run_checks_limits_and_estimates_the_duration(tmp_path: Path
     assert "recording:" not in res.stdout
 
 
+def test_cli_dry_run_checks_its_rig_file_and_refuses_what_it_cannot_do(tmp_path: Path) -> None:
+    seq = tmp_path / "five.toml"
+    seq.write_text(FIVE, encoding="utf-8")
+    bad_rig = tmp_path / "rig.toml"
+    bad_rig.write_text("[motor]\nbackend = 'simm'\n", encoding="utf-8")
+    for extra, said in (
+        (["--rig", str(tmp_path / "missing.toml")], "cannot read the rig file"),
+        (["--rig", str(bad_rig)], "motor.backend"),
+        (["--out", str(tmp_path / "x.mcap")], "a dry run writes no recording"),
+        (["--view"], "a dry run shows nothing live"),
+    ):
+        res = runner.invoke(app, ["run", str(seq), "--dry-run", *extra], env={"COLUMNS": "300"})
+        assert res.exit_code == 2, (extra, res.output)
+        assert said in res.output and "Traceback" not in res.output, res.output
+    assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_cli_dry_run_that_trips_gives_no_duration(tmp_path: Path) -> None:
+    seq = tmp_path / "trip.toml"
+    seq.write_text("[limits.motor_speed_rpm]\ntrip = 100.0\n" + FIVE, encoding="utf-8")
+    res = runner.invoke(app, ["run", str(seq), "--dry-run"], env={"COLUMNS": "200"})
+    assert res.exit_code == 3, res.output  # a limit trip
+    assert "expect about" not in res.stdout
+    assert "dry run: ended tripped" in res.stdout and "not known" in res.stdout
+    # Quantities no engagement got to measure show "-", not a largest value of 0.
+    row = next(line for line in res.stdout.splitlines() if "engaging_time_s" in line)
+    assert [c.strip() for c in row.split("│")[1:3]] == ["engaging_time_s", "-"]
+
+
 def test_cli_run_bad_input_exits_2(tmp_path: Path) -> None:
     res = runner.invoke(app, ["run", str(tmp_path / "missing.toml")])
     assert res.exit_code == 2
