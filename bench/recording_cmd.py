@@ -263,12 +263,20 @@ def view_cmd(
         Path | None,
         typer.Option("--save", help="Write the .rrd here and open no viewer (headless)."),
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Let --save replace an existing file.")
+    ] = False,
 ) -> None:
-    """Convert a recording to Rerun (.rrd with a layout) and open the viewer."""
+    """Convert a recording to Rerun (.rrd with a layout) and open the viewer.
+
+    Without --save the .rrd goes beside the recording (RUN.rrd), made anew each time.
+    """
     if save is not None and save.suffix.lower() != ".rrd":
         _fail(f"--save {save}: the extension must be .rrd")
     if save is not None and not save.resolve().parent.is_dir():
         _fail(f"--save {save}: the folder {save.resolve().parent} does not exist")
+    if save is not None and save.exists() and not force:
+        _fail(f"--save {save}: exists already; give --force to replace it")
     _view(run, save)
 
 
@@ -329,19 +337,42 @@ def export_cmd(
     fmt: Annotated[ExportFormat, typer.Option("--format", help="csv or parquet.")] = (
         ExportFormat.csv
     ),
+    force: Annotated[
+        bool,
+        typer.Option("--force", help="Export into a folder that is not empty (files replaced)."),
+    ] = False,
 ) -> None:
-    """Write each channel to a file of its own (t_ns and value columns), plus events and results."""
+    """Write each channel to a file of its own (t_ns and value columns), plus events and results.
+
+    The folder must be new or empty: an export never mixes with another one's files
+    unless --force, which replaces the files of the same names and lists the others.
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        _fail(f"{out_dir}: not a folder")
+    before = sorted(p.name for p in out_dir.iterdir()) if out_dir.is_dir() else []
+    if before and not force:
+        _fail(f"{out_dir}: not empty ({len(before)} files); export into a new folder, or --force")
     rec = _load(run)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        n = _export(rec, out_dir, fmt)
+        written = _export(rec, out_dir, fmt)
     except OSError as exc:
         _fail(f"cannot write in {out_dir}: {exc.strerror}")
-    console.print(f"{n} files written to {out_dir}" + (" (PARTIAL)" if rec.partial else ""))
+    console.print(
+        f"{len(written)} files written to {out_dir}" + (" (PARTIAL)" if rec.partial else "")
+    )
+    others = [n for n in before if n not in written]
+    if others:
+        shown = ", ".join(others[:5]) + (", ..." if len(others) > 5 else "")
+        console.print(
+            f"warning: {out_dir} also holds {len(others)} files not from this export: {shown}",
+            markup=False,
+        )
     _exit_if_partial(rec)
 
 
-def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> int:
+def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> list[str]:
+    """Write the files; return their names."""
     tables: dict[str, dict[str, list[object] | np.ndarray]] = {}
     for c in rec.channels():
         name = ("plant." if c.plant else "") + c.channel.replace("/", ".")
@@ -367,6 +398,7 @@ def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> int:
     res["passed"] = [r.passed for r in rec.results]
     res["reason"] = [r.reason for r in rec.results]
     tables["results"] = res
+    names_out = [f"{name}.{fmt.value}" for name in tables]
     if fmt is ExportFormat.parquet:
         try:
             import pyarrow as pa
@@ -375,16 +407,18 @@ def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> int:
             _fail('Parquet export needs pyarrow: pip install pyarrow (or "harpoon-bench[viewer]")')
         for name, cols in tables.items():
             pq.write_table(pa.table(cols), out_dir / f"{name}.parquet")
-        return len(tables)
+        return names_out
     import csv
 
+    # The verdict as the run's own CSV writes it: yes, no, or empty without criteria.
+    res["passed"] = [{None: "", True: "yes", False: "no"}[r.passed] for r in rec.results]
     for name, cols in tables.items():
         with open(out_dir / f"{name}.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(cols.keys())
             # repr keeps every float bit for bit
             w.writerows(zip(*(np.asarray(v).tolist() for v in cols.values()), strict=True))
-    return len(tables)
+    return names_out
 
 
 def register(app: typer.Typer) -> None:

@@ -344,6 +344,36 @@ def test_export_csv_keeps_every_value(run: Path, tmp_path: Path) -> None:
     assert (tmp_path / "csv" / "results.csv").exists()
 
 
+def test_export_never_mixes_with_another_exports_files(run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "csv"
+    out.mkdir()
+    (out / "torque_nm.csv").write_text("another run's torque\n")
+    (out / "notes.txt").write_text("mine\n")
+    res = runner.invoke(app, ["export", str(run), str(out)], env={"COLUMNS": "300"})
+    assert res.exit_code == 2 and "not empty" in res.output, res.output
+    assert (out / "torque_nm.csv").read_text() == "another run's torque\n"
+    res = runner.invoke(app, ["export", str(run), str(out), "--force"], env={"COLUMNS": "300"})
+    assert res.exit_code == 0, res.output
+    assert (out / "torque_nm.csv").read_text().startswith("t_ns,")
+    assert "1 files not from this export: notes.txt" in res.output
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
+    want = {None: "", True: "yes", False: "no"}
+    assert [r["passed"] for r in rows] == [want[r.passed] for r in read(run).results]
+
+
+def test_view_save_never_replaces_a_file_unless_forced(run: Path, tmp_path: Path) -> None:
+    pytest.importorskip("rerun")
+    out = tmp_path / "other.rrd"
+    out.write_bytes(b"someone's rrd")
+    res = runner.invoke(app, ["view", str(run), "--save", str(out)], env={"COLUMNS": "300"})
+    assert res.exit_code == 2 and "exists already" in res.output, res.output
+    assert out.read_bytes() == b"someone's rrd"
+    res = runner.invoke(app, ["view", str(run), "--save", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    assert out.read_bytes() != b"someone's rrd"
+
+
 def test_export_parquet_has_the_readers_columns(run: Path, tmp_path: Path) -> None:
     pq = pytest.importorskip("pyarrow.parquet")
     res = runner.invoke(app, ["export", str(run), str(tmp_path / "pq"), "--format", "parquet"])
