@@ -106,7 +106,8 @@ def fit_cmd(
     no_write: NoWrite = False,
     sensor_id: SensorId = "torque-sensor",
     operator: Annotated[
-        str | None, typer.Option("--operator", help="Who calibrated \\[default: $USER].")
+        str | None,
+        typer.Option("--operator", "--operator-name", help="Who calibrated \\[default: $USER]."),
     ] = None,
     date: Annotated[
         str | None,
@@ -404,7 +405,9 @@ def live_cmd(
             help="File of masses, one per line, optionally 'unloading' (instead of --masses).",
         ),
     ] = None,
-    bar_m: Annotated[float, typer.Option("--bar-m", help="Bar length L (m).")] = 0.79,
+    bar_m: Annotated[
+        float, typer.Option("--bar-m", "--bar-length-m", help="Bar length L (m).")
+    ] = 0.79,
     bar_angle_deg: Annotated[
         float, typer.Option("--bar-angle-deg", help="Bar angle from level under load (deg).")
     ] = 0.0,

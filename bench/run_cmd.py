@@ -89,7 +89,7 @@ def register(app: typer.Typer) -> None:
             str,
             typer.Option(
                 "--rig",
-                help="Rig file (TOML, docs/drivers.md) or a shipped rig: sim (every device "
+                help="Rig file (TOML, docs/rig-files.md) or a shipped rig: sim (every device "
                 "simulated on the plant) or emulated (the real drivers against protocol "
                 "emulators).",
             ),

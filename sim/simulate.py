@@ -188,8 +188,9 @@ class Plant:
         self._pk = kernel_params(self._p)
         if gear not in (1, 2, 3) or (topology == "rig" and gear != 1):
             raise ValueError(
-                f"gear = {gear!r}: gears are 1, 2, 3"
-                + (" (the rig has gear 1 only)" if topology == "rig" else "")
+                f"gear = {gear!r}: the rig topology has gear 1 only"
+                if topology == "rig"
+                else f"gear = {gear!r}: gears are 1, 2, 3"
             )
         self._y, self._d = engaged_state(
             self._p, gear - 1, motor_rpm * math.pi / 30.0, motor_torque_nm

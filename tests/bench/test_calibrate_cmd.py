@@ -49,6 +49,12 @@ def test_fit_prints_the_report_and_writes_the_default_file(
         assert text in res.stdout
     cal = load_calibration(tmp_path / "table-7-1.cal.json")
     assert cal.order == 2 and cal.operator == "me"
+    # --operator-name: who calibrated, as `calibrate live` names it.
+    res = runner.invoke(
+        app, ["calibrate", "fit", "--example", "--operator-name", "you", "--out", "b.cal.json"]
+    )
+    assert res.exit_code == 0, res.output
+    assert load_calibration(tmp_path / "b.cal.json").operator == "you"
 
 
 def test_fit_plot(tmp_path: Path) -> None:
@@ -409,6 +415,7 @@ def test_live_with_the_console_operator_prompts_for_each_mass(tmp_path: Path) ->
         (["--operator", "robot"], "--operator robot"),
         (["--bar-angle-deg", "95"], "--bar-angle-deg = 95 is outside (-90, 90) degrees"),
         (["--bar-m", "0"], "--bar-m = 0 must be > 0"),
+        (["--bar-length-m", "0"], "--bar-m = 0 must be > 0"),  # fit's name for it
         (["--u-g", "-0.1"], "--u-g = -0.1 must be >= 0"),
         (["--u-bar-angle-deg", "nan"], "--u-bar-angle-deg = nan is not a finite number"),
         (["--out", "x.txt"], "the extension must be .json"),

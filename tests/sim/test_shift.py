@@ -143,6 +143,8 @@ def test_plant_rejects_bad_commands() -> None:
         plant.command(target_gear=3)
     with pytest.raises(ValueError, match="gears are 1, 2, 3"):
         Plant(Params(), gear=4)
+    with pytest.raises(ValueError, match=r"gear = 3: the rig topology has gear 1 only$"):
+        Plant(Params(), gear=3, topology="rig")
 
 
 def test_plant_speed_mode_tracks_the_command() -> None:
