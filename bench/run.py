@@ -26,6 +26,9 @@ from bench import rig as rigs
 from bench.sequence import Condition, Sequence, SequenceFileError, brake_settings, load
 from bench.sequencer import (
     EXIT_ABORTED,
+    EXIT_ERROR,
+    EXIT_FAILED_CRITERIA,
+    EXIT_OK,
     WATCHDOG_S,
     Outcome,
     Sequencer,
@@ -40,6 +43,7 @@ from recordings import (
     RecordingError,
     ResultRow,
     RunState,
+    RunStatus,
     Sample,
     read,
     signal_topic,
@@ -187,10 +191,29 @@ def _stated_plant_brake(cfg: rigs.RigConfig, base: Path) -> float | None:
     return float(value)
 
 
+# Signals that end a run at once, through the safe state: a kill, a closed terminal (an
+# SSH session dropped), a quit key. Their default would end the process without it.
+_STOP_SIGNALS = {
+    getattr(signal, name): name.lower()
+    for name in ("SIGTERM", "SIGHUP", "SIGQUIT")
+    if hasattr(signal, name)
+}
+
+
 @contextmanager
 def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[None]:
-    """Ctrl-C once: finish the engagement and stop; twice: stop now. SIGTERM: stop now."""
+    """Ctrl-C once: finish the engagement and stop; twice: stop now. SIGTERM, SIGHUP,
+    SIGQUIT: stop now. Every one goes through the safe state."""
     presses = 0
+
+    def tell(message: str) -> None:
+        # A handler must not end the run itself: a message to a closed pipe (a dropped
+        # terminal, `| tee` killed) raises in the printer, and that exception would land
+        # in the middle of whatever the loop, or the safe state, is doing.
+        try:
+            notify(message)
+        except BaseException:
+            pass
 
     def on_int(_sig: int, _frame: FrameType | None) -> None:
         nonlocal presses
@@ -203,7 +226,7 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
                 exit_code=EXIT_ABORTED,
                 action="ctrl-c",
             )
-            notify(
+            tell(
                 "Ctrl-C: finishing the current engagement, then the safe state "
                 "(Ctrl-C again to stop now)"
             )
@@ -215,24 +238,26 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
                 exit_code=EXIT_ABORTED,
                 action="ctrl-c twice",
             )
-            notify("Ctrl-C again: stopping now (the safe state still runs)")
+            tell("Ctrl-C again: stopping now (the safe state still runs)")
 
-    def on_term(_sig: int, _frame: FrameType | None) -> None:
+    def on_term(sig: int, _frame: FrameType | None) -> None:
+        name = _STOP_SIGNALS.get(sig, f"signal {sig}")
         seq.request_stop(
             RunState.aborted,
-            "SIGTERM: stopped at once",
+            f"{name.upper()}: stopped at once",
             immediate=True,
             exit_code=EXIT_ABORTED,
-            action="sigterm",
+            action=name,
         )
 
-    old_int = signal.signal(signal.SIGINT, on_int)
-    old_term = signal.signal(signal.SIGTERM, on_term)
+    old = {signal.SIGINT: signal.signal(signal.SIGINT, on_int)}
+    for sig in _STOP_SIGNALS:
+        old[sig] = signal.signal(sig, on_term)
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 class _CsvRows:
@@ -416,13 +441,25 @@ def run_sequence(
         finally:
             sys.setswitchinterval(switch)
         if recorder is not None:
-            recorder.close(outcome.status)
+            try:
+                recorder.close(outcome.status)
+            except RecordingError as exc:
+                # The rig is safe by now; the file lost data (a full disk): the run ends in
+                # error, with the sequencer's reason and the recording's problem both said.
+                notify(f"error: {exc}")
+                st = outcome.status
+                why = (st.reason + "; " if st.reason else "") + f"recording failed: {exc}"
+                outcome.status = RunStatus(st.state, why, st.t_ns)
+                if outcome.exit_code in (EXIT_OK, EXIT_FAILED_CRITERIA):
+                    outcome.exit_code = EXIT_ERROR
     except BaseException:
         if recorder is not None and recorder.status is None:
-            # The sequencer reached its safe state; the recorder still says how it ended.
-            from recordings import RunStatus
-
-            recorder.close(RunStatus(RunState.crashed, "harpoon-bench run failed"))
+            # Failed outside the sequencer's run (which ends in its safe state whatever
+            # happens inside it): the file still says how it ended.
+            try:
+                recorder.close(RunStatus(RunState.crashed, "harpoon-bench run failed"))
+            except RecordingError:
+                pass  # the first failure is the one to report
         raise
     finally:
         if rows_csv is not None:

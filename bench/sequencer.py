@@ -245,8 +245,11 @@ class Sequencer:
         self._last_row_ok = True
         self._stop: StopRequest | None = None
         self._stop_noted: StopRequest | None = None
-        self._stop_lock = threading.Lock()
+        # Reentrant: a signal handler runs on the loop's thread, and may interrupt the
+        # loop's own request_stop (a trip) while it holds the lock.
+        self._stop_lock = threading.RLock()
         self._in_safe = False
+        self._safe_stops: list[StopRequest] = []  # asked for while the safe state ran
         self._beat = time.monotonic()
         self._watchdog_armed = False
         self._last_stage = -1
@@ -281,9 +284,15 @@ class Sequencer:
         loop records it as an operator event when it sees the request.
         """
         with self._stop_lock:
+            req = StopRequest(state, reason, immediate, exit_code, action)
+            if self._in_safe:
+                # The safe state is already running and cannot be hurried or skipped: the
+                # request is noted (an operator event at the end), the ending stays as it was.
+                self._safe_stops.append(req)
+                return
             cur = self._stop
             if cur is None or (immediate and not cur.immediate):
-                self._stop = StopRequest(state, reason, immediate, exit_code, action)
+                self._stop = req
 
     @property
     def stop_requested(self) -> StopRequest | None:
@@ -326,6 +335,13 @@ class Sequencer:
                 next_t += tick_ns
                 wait_until(next_t)
         except BaseException as exc:  # every exception still reaches the safe state
+            pending = self._stop
+            if pending is not None and pending.immediate:
+                # An immediate stop was already asked for (the watchdog on a call that then
+                # raised): keep its reason, and say what the exception was.
+                self.safe.problems.append(
+                    f"after the stop was asked for: {type(exc).__name__}: {exc}"
+                )
             if isinstance(exc, KeyboardInterrupt):
                 self.request_stop(
                     RunState.aborted,
@@ -358,7 +374,7 @@ class Sequencer:
             self._safe_state()
             self._watchdog_stop.set()
             watchdog.join(timeout=1.0)
-            self._buf.flush()
+            self._flush_quietly()
         stop = self._stop
         if stop is None:
             failed = any(r.passed is False for r in self.rows)
@@ -373,8 +389,11 @@ class Sequencer:
                 (status.reason + "; " if status.reason else "") + "; ".join(self.safe.problems),
                 status.t_ns,
             )
-        self._event(EventKind.info, "end", status.state.value, detail=status.reason)
-        self._buf.flush()
+        try:
+            self._event(EventKind.info, "end", status.state.value, detail=status.reason)
+        except Exception as exc:  # the listener's own failure is the caller's to report
+            self.safe.problems.append(f"recording the end failed: {exc}")
+        self._flush_quietly()
         return Outcome(
             status=status,
             exit_code=code,
@@ -388,6 +407,15 @@ class Sequencer:
             longest_stall_s=self.longest_stall_s,
             watchdog_s=self.watchdog_s,
         )
+
+    def _flush_quietly(self) -> None:
+        """Hand on the last readings; a failing listener (a full disk) is a problem noted."""
+        try:
+            self._buf.flush()
+        except Exception as exc:
+            text = f"recording the last readings failed: {exc}"
+            if text not in self.safe.problems:
+                self.safe.problems.append(text)
 
     def _note_stop(self, stop: StopRequest) -> None:
         """Record an operator's stop request as an event, once, from the loop's thread.
@@ -723,80 +751,129 @@ class Sequencer:
     # -- the safe state -------------------------------------------------------------------
 
     def _safe_state(self) -> None:
-        """Valve released, motor ramped down and disabled; cannot be skipped, times out."""
+        """Valve released, motor ramped down and disabled; cannot be skipped, times out.
+
+        Nothing in here may end it early: every device call is guarded (any exception,
+        a KeyboardInterrupt or SystemExit included, is a recorded problem), the release
+        and the zero command are repeated each tick until they go through, a failed read
+        of the other devices still follows the motor down, and the drive is disabled at
+        the end whatever happened before.
+        """
         self._in_safe = True
+        try:
+            self._safe_steps()
+        finally:
+            self._in_safe = False
+        seen: set[str] = set()
+        for req in self._safe_stops:  # each action once: a held key must not flood the log
+            if req.action and req.action not in seen:
+                seen.add(req.action)
+                try:
+                    self._event(
+                        EventKind.operator,
+                        req.action,
+                        "ignored",
+                        detail=f"{req.reason} (during the safe state, which ran to its end)",
+                    )
+                except Exception as exc:  # the run's own recording problem is reported
+                    self.safe.problems.append(f"recording {req.action} failed: {exc}")
+        self._safe_stops.clear()
+
+    def _safe_steps(self) -> None:
         rig, rep = self.rig, self.safe
 
         def problem(text: str) -> None:  # once each: a loop must not flood the reason
             if text not in rep.problems:
                 rep.problems.append(text)
 
+        def guarded(what: str, fn: Callable[[], object]) -> bool:
+            try:
+                fn()
+                return True
+            except BaseException as exc:
+                problem(f"safe state: {what} failed: {type(exc).__name__}: {exc}")
+                return False
+
         self.t_ns = self.clock.now_ns()
         rep.started_ns = self.t_ns
         self.step = Step.SAFE
-        self._event(EventKind.step, "safe", self._stop.reason if self._stop else "done")
-        for what, fn in (
-            ("valve release", rig.valve.release),
-            ("motor to zero", lambda: rig.motor.set_speed_rpm(0.0)),
-        ):
-            try:
-                fn()
-            except (DeviceError, OSError, ValueError) as exc:
-                problem(f"safe state: {what} failed: {exc}")
+        guarded(
+            "recording the safe state",
+            lambda: self._event(
+                EventKind.step, "safe", self._stop.reason if self._stop else "done"
+            ),
+        )
+        released_cmd = guarded("valve release", rig.valve.release)
+        zero_cmd = guarded("motor to zero", lambda: rig.motor.set_speed_rpm(0.0))
         deadline = self.t_ns + round(self.steps.stop_ramp_timeout_s * NS)
         valve_deadline = self.t_ns + round(_VALVE_SAFE_TIMEOUT_S * NS)
         next_t = self.t_ns
-        disabled = False
         while True:
+            # Retried until they go through: one lost frame must not leave the valve
+            # engaged or the drive holding its last setpoint.
+            if not released_cmd:
+                released_cmd = guarded("valve release", rig.valve.release)
+            if not zero_cmd:
+                zero_cmd = guarded("motor to zero", lambda: rig.motor.set_speed_rpm(0.0))
             try:
                 self.t_ns = self.clock.now_ns()
                 rig.service()
                 self._read()
-            except Exception as exc:  # keep going: the timeout bounds this loop
-                problem(f"safe state: reading the devices failed: {exc}")
-                break
-            if rep.entered_ns < 0 and self.valve_sensed is ValveState.RELEASE:
+            except BaseException as exc:
+                problem(f"safe state: reading the devices failed: {type(exc).__name__}: {exc}")
+                try:  # the drive alone, if its link still works
+                    st = rig.motor.read()
+                    self._motor_status, self.motor_rpm = st, st.speed_rpm
+                except BaseException as exc2:
+                    problem(f"safe state: reading the drive failed: {type(exc2).__name__}: {exc2}")
+                    self.motor_rpm = math.nan
+            if rep.entered_ns < 0 and released_cmd and self.valve_sensed is ValveState.RELEASE:
                 rep.entered_ns = self.t_ns
-                self._event(EventKind.info, "safe state entered", "valve released, motor to 0")
+                guarded(
+                    "recording the safe state",
+                    lambda: self._event(
+                        EventKind.info, "safe state entered", "valve released, motor to 0"
+                    ),
+                )
             # A faulted or disabled drive (the I/O unit's watchdog disables an analog one)
             # cannot ramp: the motor coasts, and waiting for standstill would only time out.
             st = self._motor_status
             stopped = abs(self.motor_rpm) < _STANDSTILL_RPM or st.fault or not st.enabled
             released = rep.entered_ns >= 0 or self.t_ns >= valve_deadline
-            if (stopped and released) or self.t_ns >= deadline:
+            # A drive that is off needs no zero command (and may refuse one).
+            commanded = zero_cmd or st.fault or not st.enabled
+            if (stopped and released and commanded) or self.t_ns >= deadline:
                 if not stopped:
+                    speed = "unknown" if math.isnan(self.motor_rpm) else f"{self.motor_rpm:.0f}"
                     problem(
-                        f"safe state: motor still at {self.motor_rpm:.0f} rpm after "
+                        f"safe state: motor still at {speed} rpm after "
                         f"{self.steps.stop_ramp_timeout_s:g} s; disabled anyway"
                     )
                 break
-            if self._motor_status.fault or not self._motor_status.enabled:
+            if st.fault or not st.enabled:
                 # A faulted or disabled drive cannot ramp: make sure it stays off.
-                try:
-                    rig.motor.disable()
-                except (DeviceError, OSError) as exc:
-                    problem(f"safe state: motor disable failed: {exc}")
+                guarded("motor disable", rig.motor.disable)
             next_t += self.clock.tick_ns
             try:
                 self.clock.wait_until(next_t)
-            except Exception as exc:
-                problem(f"safe state: clock failed: {exc}")
+            except BaseException as exc:
+                problem(f"safe state: clock failed: {type(exc).__name__}: {exc}")
                 break
-        try:
-            rig.motor.disable()
-            disabled = True
-        except (DeviceError, OSError) as exc:
-            problem(f"safe state: motor disable failed: {exc}")
+        disabled = guarded("motor disable", rig.motor.disable) or guarded(
+            "motor disable (again)", rig.motor.disable
+        )
         if rep.entered_ns < 0:
             problem("safe state: the valve's pressure switch never showed 'release'")
         rep.complete_ns = self.t_ns
-        self._event(
-            EventKind.info,
-            "safe state complete",
-            "motor disabled" if disabled else "motor NOT disabled",
-            (rep.complete_ns - rep.started_ns) / NS,
+        guarded(
+            "recording the safe state",
+            lambda: self._event(
+                EventKind.info,
+                "safe state complete",
+                "motor disabled" if disabled else "motor NOT disabled",
+                (rep.complete_ns - rep.started_ns) / NS,
+            ),
         )
-        self._in_safe = False
 
     # -- output ---------------------------------------------------------------------------
 

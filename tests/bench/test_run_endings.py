@@ -350,3 +350,169 @@ def test_csv_beside_the_recording_holds_every_row(tmp_path: Path) -> None:
     peaks = [r.values["torque_peak_nm"] for r in rec.results]
     col = lines[0].split(",").index("torque_peak_nm")  # by name: columns may be added
     assert np.allclose(peaks, [float(x.split(",")[col]) for x in lines[1:]], rtol=1e-5)
+
+
+# --- the safe state cannot be hurried, cut short or skipped ----------------------------
+
+
+def _patched_in_safe(res_seq: list[Sequencer], device: str, method: str, fail):  # type: ignore[no-untyped-def]
+    """on_start hook: wrap rig.<device>.<method> so that fail(seq, n) runs before each call
+    made during the safe state (n counts those calls from 0)."""
+
+    def on_start(seq: Sequencer, _conds: object) -> None:
+        res_seq.append(seq)
+        dev = getattr(seq.rig, device)
+        orig = getattr(dev, method)
+        calls = [0]
+
+        def wrapped(*a: object, **k: object) -> object:
+            if seq.step.value == "safe":
+                n = calls[0]
+                calls[0] += 1
+                fail(seq, n)
+            return orig(*a, **k)
+
+        setattr(dev, method, wrapped)
+
+    return on_start
+
+
+@pytest.mark.parametrize("sig", ["SIGHUP", "SIGQUIT"])
+def test_a_closed_terminal_or_a_quit_stops_at_once_through_the_safe_state(
+    tmp_path: Path, sig: str
+) -> None:
+    num = getattr(signal, sig)
+    res = _run(tmp_path, _at(1.5, lambda _s: os.kill(os.getpid(), num)), install_signals=True)
+    _check_safe(res, RunState.aborted, f"{sig}: stopped at once", EXIT_ABORTED)
+    assert signal.getsignal(num) is signal.SIG_DFL  # handlers restored
+    [(action, state, _t)] = _operator_events(res)
+    assert (action, state) == (sig.lower(), "aborted")
+
+
+def test_a_signal_inside_the_loops_own_stop_request_does_not_deadlock(tmp_path: Path) -> None:
+    # A signal handler runs on the loop's thread: if it lands while the loop's own
+    # request_stop (a trip) holds the lock, its request_stop must not wait on that lock.
+    seqs: list[Sequencer] = []
+    done = []
+
+    def trip_then_signal(seq: Sequencer) -> None:
+        def handler_inside_the_lock() -> None:
+            with seq._stop_lock:  # the loop's request_stop, interrupted by the handler
+                seq.request_stop(
+                    RunState.aborted, "SIGTERM: stopped at once", immediate=True,
+                    exit_code=EXIT_ABORTED, action="sigterm",
+                )  # fmt: skip
+            done.append(True)
+
+        t = __import__("threading").Thread(target=handler_inside_the_lock, daemon=True)
+        t.start()
+        t.join(timeout=2.0)
+        seqs.append(seq)
+
+    # The lock is taken on another thread here, so take it re-entrantly on that thread:
+    # what matters is that one thread can request a stop while it holds the lock.
+    res = _run(tmp_path, _at(1.0, trip_then_signal))
+    assert done == [True], "request_stop deadlocked inside the stop lock"
+    _check_safe(res, RunState.aborted, "SIGTERM: stopped at once", EXIT_ABORTED)
+
+
+def test_a_stop_asked_for_during_the_safe_state_is_noted_not_taken(tmp_path: Path) -> None:
+    seqs: list[Sequencer] = []
+
+    def ask(seq: Sequencer, n: int) -> None:
+        if n == 0:
+            seq.request_stop(
+                RunState.aborted, "SIGTERM: stopped at once", immediate=True,
+                exit_code=EXIT_ABORTED, action="sigterm",
+            )  # fmt: skip
+
+    res = _run(tmp_path, on_start=_patched_in_safe(seqs, "motor", "disable", ask))
+    _check_safe(res, RunState.completed, "", EXIT_OK)  # the run had completed: it stays so
+    [(action, value, _t)] = _operator_events(res)
+    assert (action, value) == ("sigterm", "ignored")
+
+
+@pytest.mark.parametrize(
+    ("device", "method", "exc"),
+    [
+        ("valve", "release", KeyboardInterrupt()),
+        ("valve", "release", SystemExit(1)),  # rich printing to a closed pipe raises this
+        ("valve", "release", AttributeError("an error no driver declares")),
+        ("motor", "set_speed_rpm", KeyboardInterrupt()),
+    ],
+)
+def test_an_interrupt_or_any_error_in_the_safe_state_is_retried_and_cannot_skip_it(
+    tmp_path: Path, device: str, method: str, exc: BaseException
+) -> None:
+    seqs: list[Sequencer] = []
+
+    def fail_twice(_seq: Sequencer, n: int) -> None:
+        if n < 2:
+            raise exc
+
+    hook = _at(1.0, lambda s: s.request_stop(
+        RunState.aborted, "test stop", immediate=True, exit_code=EXIT_ABORTED))  # fmt: skip
+    res = _run(tmp_path, hook, on_start=_patched_in_safe(seqs, device, method, fail_twice))
+    o = res.outcome
+    assert o.exit_code == EXIT_ABORTED and o.status.reason.startswith("test stop")
+    assert any(f"{type(exc).__name__}" in p for p in o.safe.problems), o.safe.problems
+    (seq,) = seqs
+    # Retried until it went through: released, ramped to standstill, then disabled.
+    assert seq.rig.valve.commanded is not None and seq.rig.valve.commanded.name == "RELEASE"
+    assert abs(seq.motor_rpm) < 5.0
+    assert not seq.rig.motor.read().enabled
+    assert o.safe.entered_ns >= 0 and o.safe.complete_ns >= o.safe.entered_ns
+    rec = read(res.recording)  # type: ignore[arg-type]
+    done = [e for e in rec.events if e.name == "safe state complete"]
+    assert done and done[-1].value == "motor disabled"
+
+
+def test_a_failed_read_in_the_safe_state_still_follows_the_motor_down(tmp_path: Path) -> None:
+    # The I/O unit's link lost (encoder reads fail), the drive's still up: the motor is
+    # ramped to standstill on the drive's own speed, not disabled at speed.
+    seqs: list[Sequencer] = []
+
+    def lost(_seq: Sequencer, _n: int) -> None:
+        raise OSError(5, "Input/output error")
+
+    hook = _at(1.0, lambda s: s.request_stop(
+        RunState.aborted, "test stop", immediate=True, exit_code=EXIT_ABORTED))  # fmt: skip
+    res = _run(tmp_path, hook, on_start=_patched_in_safe(seqs, "encoder", "read", lost))
+    o = res.outcome
+    assert any("reading the devices failed" in p for p in o.safe.problems), o.safe.problems
+    (seq,) = seqs
+    assert abs(seq.rig.motor.read().speed_rpm) < 5.0  # at standstill when disabled
+    assert not seq.rig.motor.read().enabled
+
+
+def test_an_exception_after_a_stop_was_asked_for_is_still_said(tmp_path: Path) -> None:
+    def stop_then_raise(s: Sequencer) -> None:
+        s.request_stop(RunState.tripped, "watchdog: test", immediate=True, exit_code=EXIT_FAULT)
+        raise RuntimeError("what the stall was")
+
+    res = _run(tmp_path, _at(1.0, stop_then_raise))
+    o = res.outcome
+    assert o.exit_code == EXIT_FAULT and o.status.reason.startswith("watchdog: test")
+    assert "after the stop was asked for: RuntimeError: what the stall was" in o.status.reason
+
+
+def test_a_recorder_that_fails_mid_run_ends_the_run_in_error_not_a_traceback(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from recordings import writer
+
+    orig = writer.Recorder._handle
+    count = [0]
+
+    def full_disk(self: writer.Recorder, item: object) -> object:
+        count[0] += 1
+        if count[0] > 200:
+            raise OSError(28, "No space left on device")
+        return orig(self, item)
+
+    monkeypatch.setattr(writer.Recorder, "_handle", full_disk)
+    res = _run(tmp_path)
+    o = res.outcome
+    assert o.exit_code == EXIT_ERROR
+    assert "recording failed" in o.status.reason and "No space left" in o.status.reason
+    assert o.safe.complete_ns >= 0  # the rig went through its safe state first
