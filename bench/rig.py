@@ -144,6 +144,9 @@ class MotorSection(FileModel):
     )
     can_timeout_s: Annotated[float, Field(gt=0, le=10)] = 0.25  # SDO replies, state changes
     can_stale_after_s: Annotated[float, Field(gt=0, le=10)] = 0.05  # no TPDO2 this long
+    # The drive quick-stops the motor when the host's heartbeat is this late (0x1016,
+    # 0x6007 = 3); 0: not configured, for a drive without a heartbeat consumer.
+    can_heartbeat_timeout_s: Annotated[float, Field(ge=0, le=65.535)] = 0.25
 
     @field_validator("can_interface")
     @classmethod
@@ -391,6 +394,7 @@ class _IoBackend(Backend):
             max_torque_nm=max_torque_nm,
             timeout_s=m.can_timeout_s,
             stale_after_s=m.can_stale_after_s,
+            heartbeat_timeout_s=m.can_heartbeat_timeout_s,
         )
         ctx.closers.append(drv.close)
         drv.connect()

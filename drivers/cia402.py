@@ -40,7 +40,9 @@ from drivers.errors import BusOff, DeviceRejected, DeviceTimeout, DriveFault, Pr
 
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
+CONSUMER_HEARTBEAT = 0x1016  # sub 1: host node id << 16 | timeout in ms
 HEARTBEAT_TIME = 0x1017
+ABORT_CONNECTION = 0x6007  # the drive's reaction to a lost host (heartbeat timeout)
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -54,6 +56,9 @@ MAX_PROFILE_VELOCITY = 0x607F
 TARGET_VELOCITY = 0x60FF
 
 PROFILE_VELOCITY = 3
+ABORT_QUICK_STOP = 3  # 0x6007 = 3: quick stop (ramp to zero, then switch-on disabled)
+HEARTBEAT_COB = 0x700  # + node id; one byte, the NMT state (0x05: operational)
+HEARTBEAT_ERROR = 0x8130  # EMCY: life guard or heartbeat error
 CIA402_PROFILE = 402  # low 16 bits of the device type
 RPM_PER_UNIT = 0.1  # velocity objects are in 0.1 rpm
 PER_MILLE = 1000.0  # torque objects are in per mille of the rated torque
@@ -151,6 +156,7 @@ def object_dictionary(
         _var("Device type", DEVICE_TYPE, 0, u32, "const", 0x00020000 | CIA402_PROFILE),
         _var("Error register", ERROR_REGISTER, 0, u8, "ro"),
         _var("Producer heartbeat time", HEARTBEAT_TIME, 0, u16, "rw"),
+        _var("Abort connection option code", ABORT_CONNECTION, 0, i16, "rw", 1),
         _var("Error code", ERROR_CODE, 0, u16, "ro"),
         _var("Controlword", CONTROLWORD, 0, u16, "rw"),
         _var("Statusword", STATUSWORD, 0, u16, "ro", STATE_BITS[SWITCH_ON_DISABLED]),
@@ -171,6 +177,10 @@ def object_dictionary(
         _var("Target velocity", TARGET_VELOCITY, 0, i32, "rw"),
     ):
         od.add_object(v)
+    hb = odm.ODArray("Consumer heartbeat time", CONSUMER_HEARTBEAT)
+    hb.add_member(_var("Number of entries", CONSUMER_HEARTBEAT, 0, u8, "const", 1))
+    hb.add_member(_var("Consumer heartbeat time 1", CONSUMER_HEARTBEAT, 1, u32, "rw"))
+    od.add_object(hb)
     for kind, com, mapping, maps, cob in (
         ("RPDO", 0x1400, 0x1600, RPDO_MAP, cob_rpdo),
         ("TPDO", 0x1800, 0x1A00, TPDO_MAP, cob_tpdo),
@@ -253,10 +263,27 @@ class Cia402Motor(MotorSpeedController):
         max_torque_nm: float | None = None,
         timeout_s: float = 0.25,
         stale_after_s: float = 0.05,
+        heartbeat_timeout_s: float = 0.25,
+        host_node_id: int = 127,
     ) -> None:
         super().__init__(name, max_speed_rpm=max_speed_rpm, max_torque_nm=max_torque_nm or 0.0)
         if not 1 <= node_id <= 127:
             raise ValueError(f"{name}: node_id = {node_id!r}: must be in 1..127")
+        if not 1 <= host_node_id <= 127 or host_node_id == node_id:
+            raise ValueError(
+                f"{name}: host_node_id = {host_node_id!r}: must be in 1..127, not the drive's"
+            )
+        if heartbeat_timeout_s and not 0.01 <= heartbeat_timeout_s <= 65.535:
+            raise ValueError(
+                f"{name}: heartbeat_timeout_s = {heartbeat_timeout_s!r}: must be 0 (off) or "
+                "0.01..65.535 s"
+            )
+        # The host's heartbeat, sent from the loop's service() (so a hung loop stops it as
+        # surely as a killed process), at a quarter of the time the drive waits for it.
+        self._hb_timeout_ms = round(heartbeat_timeout_s * 1000)
+        self._hb_period_ns = round(heartbeat_timeout_s * 1e9 / 4)
+        self._hb_sent_ns: int | None = None
+        self.host_node_id = host_node_id
         self._now_ns = now_ns
         self.node_id = node_id
         self._iface, self._channel, self._bitrate = interface, channel, bitrate
@@ -317,6 +344,14 @@ class Cia402Motor(MotorSpeedController):
         self.max_torque_nm = self._max_torque_arg or top
         self._torque_limit_nm = min(top, self.max_torque_nm)
         self._map_pdos(node)
+        if self._hb_timeout_ms:
+            # The drive stops the motor itself (quick stop) when the host's heartbeat stops:
+            # a killed process, a hung loop or a pulled cable, whatever the host can do.
+            self._sdo_write(
+                CONSUMER_HEARTBEAT, (self.host_node_id << 16) | self._hb_timeout_ms, sub=1
+            )
+            self._sdo_write(ABORT_CONNECTION, ABORT_QUICK_STOP)
+            self._heartbeat()
         self._sdo_write(MODES_OF_OPERATION, PROFILE_VELOCITY)
         mode = self._sdo_read(MODES_DISPLAY, signed=True)
         if mode != PROFILE_VELOCITY:
@@ -359,8 +394,18 @@ class Cia402Motor(MotorSpeedController):
             self._bus.shutdown()
 
     def service(self) -> None:
-        """Take in what arrived (PDOs, EMCY); call once per tick."""
+        """Send the host's heartbeat when due, take in what arrived; call once per tick."""
+        self._heartbeat_if_due()
         self._pump(0.0)
+
+    def _heartbeat(self) -> None:
+        self._send(HEARTBEAT_COB + self.host_node_id, b"\x05")  # the host is operational
+        self._hb_sent_ns = self._now_ns()
+
+    def _heartbeat_if_due(self) -> None:
+        if self._hb_timeout_ms and self._hb_sent_ns is not None:
+            if self._now_ns() - self._hb_sent_ns >= self._hb_period_ns:
+                self._heartbeat()
 
     # --- MotorSpeedController -------------------------------------------------------
 
@@ -444,6 +489,7 @@ class Cia402Motor(MotorSpeedController):
             if not fault_ok and self.state in (FAULT, FAULT_REACTION):
                 code = self._emcy_code
                 raise DriveFault(self.name, f"fault 0x{code:04x} while waiting for {what}", code)
+            self._heartbeat_if_due()  # a long state change must not look like a lost host
             left = deadline - time.monotonic()
             if left <= 0:
                 sw = "none" if self._sw is None else f"0x{self._sw:04x} ({self.state})"
@@ -539,11 +585,13 @@ class Cia402Motor(MotorSpeedController):
             raw = node.sdo.upload(index, 0)
         return int.from_bytes(raw, "little", signed=signed)
 
-    def _sdo_write(self, index: int, value: int) -> None:
+    def _sdo_write(self, index: int, value: int, *, sub: int = 0) -> None:
         node = self._sdo_node()
         obj: Any = node.object_dictionary[index]
-        with self._sdo_errors(f"SDO write of 0x{index:04x} = {value}"):
-            node.sdo.download(index, 0, obj.encode_raw(value))
+        if sub:
+            obj = obj[sub]
+        with self._sdo_errors(f"SDO write of 0x{index:04x}:{sub} = {value}"):
+            node.sdo.download(index, sub, obj.encode_raw(value))
 
     def _sdo_node(self) -> canopen.RemoteNode:
         if self._node is None or self._closed:

@@ -83,6 +83,13 @@ class Cia402Emulator:
         self._tpdos: list[_Tpdo] = []
         self._rpdos: dict[int, _Rpdo] = {}
         self.mute = False  # tests: a drive that stopped answering (takes frames, says nothing)
+        # Heartbeat consumer (0x1016:1, CiA 301): the host's node and timeout, the hardware
+        # time of its last heartbeat, and whether this silence has been acted on (0x6007).
+        self._hb_host = 0
+        self._hb_timeout_ns = 0
+        self._hb_last_ns: int | None = None
+        self._hb_lost = False
+        self.heartbeat_losses = 0
         self.received: deque[can.Message] = deque(maxlen=4096)  # for wire-level tests
         self.bad_frames = 0
         self._closed = False
@@ -175,6 +182,10 @@ class Cia402Emulator:
         if cid == SYNC_COB and operational:
             self._on_sync()
             return
+        if self._hb_host and cid == d.HEARTBEAT_COB + self._hb_host:
+            self._hb_last_ns = self.hw.t_ns  # monitoring starts at the first one (CiA 301)
+            self._hb_lost = False
+            return
         before = self.nmt_state
         try:
             self.network.notify(cid, msg.data, msg.timestamp)
@@ -234,6 +245,14 @@ class Cia402Emulator:
             self.motor.set_torque_limit_nm(nm)
         elif index == d.HEARTBEAT_TIME:
             raise SdoAbortedError(0x08000020)  # heartbeat producer not emulated
+        elif index == d.CONSUMER_HEARTBEAT and subindex == 1:
+            (v,) = struct.unpack("<I", data)
+            self._hb_host, self._hb_timeout_ns = (v >> 16) & 0x7F, (v & 0xFFFF) * 1_000_000
+            self._hb_last_ns, self._hb_lost = None, False
+        elif index == d.ABORT_CONNECTION:
+            (code,) = struct.unpack("<h", data)
+            if code not in (0, 1, 2, 3):
+                raise SdoAbortedError(0x06090030)  # value range exceeded
 
     def _apply_target(self, units: int) -> None:
         # Beyond the max profile velocity the drive limits, as a real one does.
@@ -361,10 +380,35 @@ class Cia402Emulator:
                     p.syncs = 0
                     self._tx(p, self._payload(p))
 
+    def _check_heartbeat(self, t_ns: int) -> None:
+        """The host's heartbeat overdue: EMCY 0x8130, then the reaction of 0x6007."""
+        last = self._hb_last_ns
+        if not self._hb_timeout_ns or last is None or self._hb_lost:
+            return
+        if t_ns - last <= self._hb_timeout_ns:
+            return
+        self._hb_lost = True
+        self.heartbeat_losses += 1
+        code = int.from_bytes(self.node.get_data(d.ABORT_CONNECTION, 0), "little", signed=True)
+        if self.nmt_state != 4 and not self.mute:
+            self.node.emcy.send(d.HEARTBEAT_ERROR, 0x10)  # communication error
+        if code == 1:  # fault
+            self.state = d.FAULT
+            self.motor.disable()
+            self._error_code = d.HEARTBEAT_ERROR
+        elif code == 2:  # disable voltage
+            self._set_state(d.SWITCH_ON_DISABLED)
+        elif code == 3 and self.state == d.OPERATION_ENABLED:  # quick stop: ramp to zero
+            self._set_state(d.QUICK_STOP)
+        elif code == 3:
+            self._set_state(d.SWITCH_ON_DISABLED)
+        self._send_changed()
+
     def _after_tick(self, t_ns: int) -> None:
         if self._closed:
             return
         self._check_fault()
+        self._check_heartbeat(t_ns)
         if self.state == d.QUICK_STOP and abs(self.hw.out.motor_rad_s) < 1.0:
             self._set_state(d.SWITCH_ON_DISABLED)
         if self.mute or self.nmt_state != NMT_OPERATIONAL:

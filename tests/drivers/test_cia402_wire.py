@@ -257,3 +257,84 @@ def test_statusword_decoding() -> None:
     assert d.state_of(0x0218) == d.FAULT
     assert d.state_of(0x021F) == d.FAULT_REACTION
     assert math.isclose(d.RPM_PER_UNIT, 0.1)
+
+
+HOST = 127
+HEARTBEAT = 0x700 + HOST
+
+
+def test_connect_sets_the_drives_heartbeat_consumer_and_its_reaction() -> None:
+    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=0.0))
+    motor = SimMotorSpeedController(hw)
+    ch = f"wire-{next(_CH)}"
+    emu = Cia402Emulator(hw, motor, channel=ch, node_id=NODE)
+    sniff = can.Bus(interface="virtual", channel=ch)
+    drv = d.Cia402Motor(hw.now_ns, interface="virtual", channel=ch, node_id=NODE)
+    try:
+        drv.connect()
+        f = Link(hw, motor, emu, drv, sniff).frames()
+        sdo = [data for cid, data in f if cid == SDO_RX]
+        # 0x1016:01 = host 127 << 16 | 250 ms; 0x6007 = 3 (quick stop)
+        assert bytes((0x23, 0x16, 0x10, 0x01, 250, 0, HOST, 0)) in sdo
+        assert bytes((0x2B, 0x07, 0x60, 0x00, 3, 0, 0, 0)) in sdo
+        start = f.index((NMT, bytes((0x01, NODE))))
+        assert (HEARTBEAT, b"\x05") in f[:start]  # the first heartbeat before the start
+    finally:
+        drv.close()
+        emu.close()
+        sniff.shutdown()
+
+
+def test_the_host_sends_its_heartbeat_from_service_every_quarter_timeout(link: Link) -> None:
+    link.frames()
+    link.ticks(1000)  # 1 s of hardware time, 1 ms ticks
+    beats = link.frames(HEARTBEAT)
+    # Due 62.5 ms (a quarter of 250 ms) after the last, sent at the next tick: every 63 ms.
+    assert beats == [(HEARTBEAT, b"\x05")] * (1000 // 63)
+
+
+def test_a_silent_host_gets_the_motor_quick_stopped_by_the_drive(link: Link) -> None:
+    # A killed process, a hung loop, a pulled cable: the host says nothing, the hardware
+    # goes on. After the 250 ms consumer timeout the drive stops the motor itself.
+    link.drv.enable()
+    link.drv.set_speed_rpm(1500.0)
+    link.ticks(1500)  # at speed, heartbeats going
+    assert link.motor.read().speed_rpm == pytest.approx(1500.0, abs=20.0)
+    assert link.emu.heartbeat_losses == 0
+    link.frames()
+    for _ in range(180):  # 180 ms (+ < 63 since the last beat): nothing happens yet
+        link.hw.tick()
+    assert link.emu.state == d.OPERATION_ENABLED and link.emu.heartbeat_losses == 0
+    for _ in range(3000):
+        link.hw.tick()
+    assert link.emu.heartbeat_losses == 1
+    assert link.emu.state == d.SWITCH_ON_DISABLED  # quick stop ramp done, then off
+    assert abs(link.motor.read().speed_rpm) < 10.0 and not link.motor.read().enabled
+    emcy = [data for cid, data in link.frames(EMCY)]
+    assert emcy and struct.unpack_from("<H", emcy[0])[0] == d.HEARTBEAT_ERROR
+    link.drv.service()
+    assert not link.drv.read().enabled  # the host sees the drive off when it comes back
+
+
+def test_heartbeat_off_configures_nothing() -> None:
+    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=0.0))
+    motor = SimMotorSpeedController(hw)
+    ch = f"wire-{next(_CH)}"
+    emu = Cia402Emulator(hw, motor, channel=ch, node_id=NODE)
+    sniff = can.Bus(interface="virtual", channel=ch)
+    drv = d.Cia402Motor(
+        hw.now_ns, interface="virtual", channel=ch, node_id=NODE, heartbeat_timeout_s=0
+    )
+    try:
+        drv.connect()
+        link = Link(hw, motor, emu, drv, sniff)
+        link.ticks(300)
+        f = link.frames()
+        assert not any(cid == HEARTBEAT for cid, _ in f)
+        assert not any(data[1:3] == bytes((0x16, 0x10)) for cid, data in f if cid == SDO_RX)
+    finally:
+        drv.close()
+        emu.close()
+        sniff.shutdown()
+    with pytest.raises(ValueError, match="host_node_id"):
+        d.Cia402Motor(hw.now_ns, interface="virtual", channel=ch, node_id=5, host_node_id=5)
