@@ -7,6 +7,7 @@ import math
 import struct
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import can
@@ -45,14 +46,15 @@ class Link:
             self.drv.service()
 
 
-@pytest.fixture
-def link() -> Iterator[Link]:
+@contextmanager
+def _linked(**drv_kw: float) -> Iterator[Link]:
+    """A drive emulator, the driver connected to it, and a sniffer, on a fresh bus."""
     hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=0.0))
     motor = SimMotorSpeedController(hw)
     ch = f"wire-{next(_CH)}"
     emu = Cia402Emulator(hw, motor, channel=ch, node_id=NODE)
     sniff = can.Bus(interface="virtual", channel=ch)
-    drv = d.Cia402Motor(hw.now_ns, interface="virtual", channel=ch, node_id=NODE, timeout_s=0.2)
+    drv = d.Cia402Motor(hw.now_ns, interface="virtual", channel=ch, node_id=NODE, **drv_kw)  # type: ignore[arg-type]
     try:
         drv.connect()
         yield Link(hw, motor, emu, drv, sniff)
@@ -61,6 +63,12 @@ def link() -> Iterator[Link]:
         emu.close()
         sniff.shutdown()
     assert not emu._thread.is_alive()
+
+
+@pytest.fixture
+def link() -> Iterator[Link]:
+    with _linked(timeout_s=0.2) as lk:
+        yield lk
 
 
 def cws(frames: list[tuple[int, bytes]]) -> list[int]:
@@ -264,25 +272,14 @@ HEARTBEAT = 0x700 + HOST
 
 
 def test_connect_sets_the_drives_heartbeat_consumer_and_its_reaction() -> None:
-    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=0.0))
-    motor = SimMotorSpeedController(hw)
-    ch = f"wire-{next(_CH)}"
-    emu = Cia402Emulator(hw, motor, channel=ch, node_id=NODE)
-    sniff = can.Bus(interface="virtual", channel=ch)
-    drv = d.Cia402Motor(hw.now_ns, interface="virtual", channel=ch, node_id=NODE)
-    try:
-        drv.connect()
-        f = Link(hw, motor, emu, drv, sniff).frames()
-        sdo = [data for cid, data in f if cid == SDO_RX]
-        # 0x1016:01 = host 127 << 16 | 250 ms; 0x6007 = 3 (quick stop)
-        assert bytes((0x23, 0x16, 0x10, 0x01, 250, 0, HOST, 0)) in sdo
-        assert bytes((0x2B, 0x07, 0x60, 0x00, 3, 0, 0, 0)) in sdo
-        start = f.index((NMT, bytes((0x01, NODE))))
-        assert (HEARTBEAT, b"\x05") in f[:start]  # the first heartbeat before the start
-    finally:
-        drv.close()
-        emu.close()
-        sniff.shutdown()
+    with _linked() as lk:
+        f = lk.frames()
+    sdo = [data for cid, data in f if cid == SDO_RX]
+    # 0x1016:01 = host 127 << 16 | 250 ms; 0x6007 = 3 (quick stop)
+    assert bytes((0x23, 0x16, 0x10, 0x01, 250, 0, HOST, 0)) in sdo
+    assert bytes((0x2B, 0x07, 0x60, 0x00, 3, 0, 0, 0)) in sdo
+    start = f.index((NMT, bytes((0x01, NODE))))
+    assert (HEARTBEAT, b"\x05") in f[:start]  # the first heartbeat before the start
 
 
 def test_the_host_sends_its_heartbeat_from_service_every_quarter_timeout(link: Link) -> None:
@@ -317,24 +314,10 @@ def test_a_silent_host_gets_the_motor_quick_stopped_by_the_drive(link: Link) -> 
 
 
 def test_heartbeat_off_configures_nothing() -> None:
-    hw = SimHardware(Plant(topology="rig", synchronizer="unilateral", motor_rpm=0.0))
-    motor = SimMotorSpeedController(hw)
-    ch = f"wire-{next(_CH)}"
-    emu = Cia402Emulator(hw, motor, channel=ch, node_id=NODE)
-    sniff = can.Bus(interface="virtual", channel=ch)
-    drv = d.Cia402Motor(
-        hw.now_ns, interface="virtual", channel=ch, node_id=NODE, heartbeat_timeout_s=0
-    )
-    try:
-        drv.connect()
-        link = Link(hw, motor, emu, drv, sniff)
-        link.ticks(300)
-        f = link.frames()
-        assert not any(cid == HEARTBEAT for cid, _ in f)
-        assert not any(data[1:3] == bytes((0x16, 0x10)) for cid, data in f if cid == SDO_RX)
-    finally:
-        drv.close()
-        emu.close()
-        sniff.shutdown()
+    with _linked(heartbeat_timeout_s=0) as lk:
+        lk.ticks(300)
+        f = lk.frames()
+    assert not any(cid == HEARTBEAT for cid, _ in f)
+    assert not any(data[1:3] == bytes((0x16, 0x10)) for cid, data in f if cid == SDO_RX)
     with pytest.raises(ValueError, match="host_node_id"):
-        d.Cia402Motor(hw.now_ns, interface="virtual", channel=ch, node_id=5, host_node_id=5)
+        d.Cia402Motor(lambda: 0, interface="virtual", channel="x", node_id=5, host_node_id=5)
