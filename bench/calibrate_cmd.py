@@ -61,10 +61,22 @@ calibrate_app = typer.Typer(
     no_args_is_help=True,
 )
 
+
+def _max_age(value: float) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"{value:g}: must be a number of days > 0")
+    return value
+
+
 MaxAge = Annotated[
     float,
-    typer.Option("--max-age-days", help="Warn when the calibration is older than this (days)."),
+    typer.Option(
+        "--max-age-days",
+        help="Warn when the calibration is older than this (days).",
+        callback=_max_age,
+    ),
 ]
+Force = Annotated[bool, typer.Option("--force", help="Replace the output file if it exists.")]
 
 Order = Annotated[int, typer.Option("--order", help="Polynomial order (1 = straight line).")]
 NoWrite = Annotated[
@@ -104,6 +116,7 @@ def fit_cmd(
         typer.Option("--out", help="Calibration file to write \\[default: ./<points>.cal.json]."),
     ] = None,
     no_write: NoWrite = False,
+    force: Force = False,
     sensor_id: SensorId = "torque-sensor",
     operator: Annotated[
         str | None,
@@ -135,18 +148,24 @@ def fit_cmd(
     quadratic term suggests order 2. Loading and unloading series (column `series`) give
     hysteresis; two zero-torque points give the zero return.
     """
-    if (points_csv is None) == (not example):
-        _fail("give a points CSV or --example (not both)")
+    if points_csv is not None and example:
+        _fail("give a points CSV or --example, not both")
+    if points_csv is None and not example:
+        _fail("give a points CSV, or --example for the thesis's Table 7.1")
+    if no_write and out is not None:
+        _fail(f"--out {out} with --no-write: nothing would be written there; drop one")
     src = example_points_path() if example else points_csv
     assert src is not None
     target = None if no_write else (out or Path(f"{src.stem}.cal.json"))
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
-    _check_out(target)
+    _check_out(target, force)
     if plot is not None and not plot.resolve().parent.is_dir():
         _fail(f"--plot {plot}: the folder {plot.resolve().parent} does not exist")
     if plot is not None and plot.is_dir():
         _fail(f"--plot {plot}: is a folder")
+    if plot is not None and plot.exists() and not force:
+        _fail(f"--plot {plot}: exists already; --force to replace it")
     created = _parse_date(date)
     defaults = _point_defaults(
         "--bar-length-m",
@@ -260,6 +279,7 @@ def settle_cmd(
     threshold_v: Annotated[
         float, typer.Option("--threshold-v", help="Largest std of a settled window (V).")
     ] = DEFAULT_STD_THRESHOLD_V,
+    force: Force = False,
 ) -> None:
     """Turn a recorded sample stream and the operator's marks into settled points.
 
@@ -270,6 +290,15 @@ def settle_cmd(
     """
     if not out.resolve().parent.is_dir():
         _fail(f"--out {out}: the folder {out.resolve().parent} does not exist")
+    if out.resolve() in (samples_csv.resolve(), marks_csv.resolve()):
+        _fail(f"--out {out}: is an input of this command; it would be overwritten")
+    if out.is_dir():
+        _fail(f"--out {out}: is a folder")
+    if out.exists() and not force:
+        _fail(f"--out {out}: exists already; --force to replace it")
+    for name, value in (("--window-s", window_s), ("--threshold-v", threshold_v)):
+        if not (math.isfinite(value) and value > 0):
+            _fail(f"{name} = {value:g}: must be > 0")
     try:
         t, v = read_samples_csv(samples_csv)
         steps = read_marks_csv(marks_csv)
@@ -447,6 +476,7 @@ def live_cmd(
         ),
     ] = None,
     no_write: NoWrite = False,
+    force: Force = False,
     sensor_id: SensorId = "torque-sensor",
     operator_name: Annotated[
         str | None, typer.Option("--operator-name", help="Who calibrated \\[default: $USER].")
@@ -478,7 +508,7 @@ def live_cmd(
         _fail("--window-s and --threshold-v must be > 0, --max-wait-s longer than the window")
     stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     target = None if no_write else (out or Path(f"{sensor_id}-{stamp}.cal.json"))
-    _check_out(target)
+    _check_out(target, force)
     try:
         if script is not None:
             loads = ScriptedOperator.from_file(script).loads
@@ -601,7 +631,7 @@ def _write_all(outputs: Sequence[tuple[Path, Callable[[Path], None]]]) -> None:
         _fail(f"cannot write {doing}: {exc.strerror}")
 
 
-def _check_out(target: Path | None) -> None:
+def _check_out(target: Path | None, force: bool = False) -> None:
     if target is None:
         return
     if target.suffix.lower() != ".json":
@@ -610,6 +640,8 @@ def _check_out(target: Path | None) -> None:
         _fail(f"--out {target}: the folder {target.resolve().parent} does not exist")
     if target.is_dir():
         _fail(f"--out {target}: is a folder")
+    if target.exists() and not force:
+        _fail(f"--out {target}: exists already (a calibration is never replaced silently); --force")
 
 
 def _load(path: Path) -> CalibrationFile:

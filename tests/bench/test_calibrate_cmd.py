@@ -157,14 +157,17 @@ def test_bad_points_exit_2_and_write_nothing(tmp_path: Path, csv: str, message: 
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["calibrate", "fit"], "give a points CSV or --example"),
-        (["calibrate", "fit", "x.csv", "--example"], "give a points CSV or --example"),
+        (["calibrate", "fit"], "give a points CSV, or --example"),
+        (["calibrate", "fit", "x.csv", "--example"], "give a points CSV or --example, not both"),
         (["calibrate", "fit", "missing.csv"], "cannot read"),
         (["calibrate", "fit", "--example", "--plot", "a.pdf"], "must be .png"),
         (["calibrate", "fit", "--example", "--out", "c.toml"], "the extension must be .json"),
         (["calibrate", "fit", "--example", "--out", "/no/such/dir/c.json"], "does not exist"),
         (["calibrate", "fit", "--example", "--date", "yesterday"], "not an ISO 8601 date"),
         (["calibrate", "show", "missing.json"], "cannot read"),
+        (["calibrate", "fit", "--example", "--no-write", "--out", "c.json"], "with --no-write"),
+        (["calibrate", "check", "missing.json", "--max-age-days", "-5"], "must be a number"),
+        (["calibrate", "show", "missing.json", "--max-age-days", "nan"], "must be a number"),
     ],
 )
 def test_bad_options_exit_2(
@@ -455,3 +458,50 @@ def test_live_recovery_covers_the_hidden_values_at_the_stated_rate(tmp_path: Pat
         hits[0] += abs(data["coefficients"][1] - gain) <= u_gain
         hits[1] += abs(data["zero_v"] - zero) <= data["k95_zero_v"] * data["u_zero_v"]
     assert np.all(hits >= 8), hits
+
+
+def test_no_output_is_replaced_without_force(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    cal = tmp_path / "table-7-1.cal.json"
+    cal.write_text("an earlier calibration")
+    res = runner.invoke(app, ["calibrate", "fit", "--example"])
+    assert res.exit_code == 2 and "exists already" in res.stderr, res.output
+    assert cal.read_text() == "an earlier calibration"
+    (tmp_path / "fit.png").write_bytes(b"a plot")
+    res = runner.invoke(app, ["calibrate", "fit", "--example", "--no-write", "--plot", "fit.png"])
+    assert res.exit_code == 2 and "exists already" in res.stderr, res.output
+    res = runner.invoke(app, ["calibrate", "fit", "--example", "--force"])
+    assert res.exit_code == 0, res.output
+    assert load_calibration(cal).order == 1
+
+
+def test_settle_never_writes_over_its_input_or_an_existing_file(tmp_path: Path) -> None:
+    samples, marks = tmp_path / "s.csv", tmp_path / "m.csv"
+    samples.write_text("t_s,voltage_v\n0,2.0\n")
+    marks.write_text("t_s,mass_kg\n0,0\n")
+    for out, said in ((samples, "is an input"), (marks, "is an input")):
+        res = runner.invoke(
+            app, ["calibrate", "settle", str(samples), str(marks), "--out", str(out), "--force"]
+        )
+        assert res.exit_code == 2 and said in " ".join(res.stderr.split()), res.output
+    taken = tmp_path / "points.csv"
+    taken.write_text("earlier points")
+    res = runner.invoke(app, ["calibrate", "settle", str(samples), str(marks), "--out", str(taken)])
+    assert res.exit_code == 2 and "exists already" in res.stderr, res.output
+    assert taken.read_text() == "earlier points" and samples.read_text().startswith("t_s,")
+    res = runner.invoke(
+        app,
+        [
+            "calibrate",
+            "settle",
+            str(samples),
+            str(marks),
+            "--out",
+            str(tmp_path / "p.csv"),
+            "--window-s",
+            "0",
+        ],
+    )
+    assert res.exit_code == 2 and "--window-s = 0: must be > 0" in res.stderr, res.output
