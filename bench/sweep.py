@@ -445,11 +445,27 @@ def _prepare_out(
             fv = [row[n] for n in study.factor_names]
             if want is None or fv != [format_value(v) for v in want.values]:
                 raise SweepError(f"--resume: {results} point {i} is not this study's point {i}")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
-    (out / "study.toml").write_text(study.text, encoding="utf-8")
-    write_rows(results, cols, done)  # drops a torn last line; header for a new sweep
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+        (out / "study.toml").write_text(study.text, encoding="utf-8")
+        write_rows(results, cols, done)  # drops a torn last line; header for a new sweep
+    except OSError as exc:
+        raise SweepError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
     return done
+
+
+def _discard_new_out(out: Path, existed: bool) -> None:
+    """Remove what _prepare_out wrote for a new sweep that never ran a point."""
+    for name in (RESULTS, MANIFEST, "study.toml"):
+        (out / name).unlink(missing_ok=True)
+    if not existed:
+        try:
+            out.rmdir()
+        except OSError:
+            pass  # not empty: someone else's files, left alone
 
 
 def sweep_points(study: Study, sensitivity: bool) -> list[Point]:
@@ -486,17 +502,23 @@ def run_sweep(
         from bench.sweep_sensitivity import require_salib
 
         require_salib()
+    existed = out.exists()
     done = _prepare_out(out, study, points, sensitivity, resume)
     todo = [p for p in points if p.index not in done]
     n_workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     engine: Any
-    if scheduler is not None or dask:
-        from bench.sweep_dask import DaskEngine
+    try:
+        if scheduler is not None or dask:
+            from bench.sweep_dask import DaskEngine
 
-        engine = DaskEngine(study, scheduler=scheduler, workers=n_workers)
-    else:
-        engine = LocalEngine(study, min(n_workers, max(1, len(todo))))
+            engine = DaskEngine(study, scheduler=scheduler, workers=n_workers)
+        else:
+            engine = LocalEngine(study, min(n_workers, max(1, len(todo))))
+    except BaseException:
+        if not done:  # a new sweep that could not start leaves nothing to --resume
+            _discard_new_out(out, existed)
+        raise
     cols = columns(study)
     results = out / RESULTS
     rows = dict(done)

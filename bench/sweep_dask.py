@@ -90,7 +90,7 @@ class DaskEngine:
             address = scheduler
         try:
             self._client = distributed.Client(address, timeout="30s")
-        except OSError as exc:
+        except (OSError, ValueError, TypeError) as exc:  # unreachable, or no address at all
             self._close_cluster()
             raise SweepError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
         # One plugin per sweep: closing this sweep must not unregister another's.

@@ -315,6 +315,30 @@ def test_cli_sweep_bad_input(args: list[str], needle: str) -> None:
     assert res.exit_code == 2 and needle in res.output, res.output
 
 
+def test_cli_sweep_refuses_an_out_it_cannot_use(tmp_path: Path) -> None:
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    a_file = tmp_path / "a.csv"
+    a_file.write_text("mine\n")
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(a_file)], env={"COLUMNS": "300"})
+    assert res.exit_code == 2 and "is a file, not a folder" in res.output, res.output
+    assert a_file.read_text() == "mine\n"
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(a_file / "sub")])
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+
+
+def test_a_sweep_whose_engine_cannot_start_leaves_nothing_to_resume(tmp_path: Path) -> None:
+    pytest.importorskip("distributed", reason="the dask extra is not installed")
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(out), "--scheduler", "garbage"])
+    assert res.exit_code == 2 and "cannot connect" in res.output, res.output
+    assert not out.exists()  # a fresh run is not told to --resume a sweep that never ran
+    res = runner.invoke(app, ["sweep", str(path), "--out", str(out), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+
+
 def test_without_dask_the_message_says_what_to_install(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
