@@ -126,6 +126,12 @@ def register(app: typer.Typer) -> None:
             typer.Option("--rerun", help="Write test and model series on one timeline (.rrd)."),
         ] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the numbers as JSON.")] = False,
+        force: Annotated[
+            bool,
+            typer.Option(
+                "--force", help="Let --write-params, --plot and --rerun replace what exists."
+            ),
+        ] = False,
         peak_tol: Annotated[
             float, typer.Option("--peak-tol-pct", help="Torque-peak tolerance (%).")
         ] = 25.0,
@@ -160,6 +166,8 @@ def register(app: typer.Typer) -> None:
         out = Console()
         tol = Tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
         try:
+            _check_tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
+            _check_outputs(write_params, plot, rerun, force)
             for given, option in ((write_params, "--write-params"), (bounds_text, "--bounds")):
                 if given is not None and fit_names is None:
                     raise CompareError(f"{option} goes with --fit (there is nothing fitted)")
@@ -241,4 +249,49 @@ def register(app: typer.Typer) -> None:
         except OSError as exc:
             err.print(error_text(f"cannot write {exc.filename}: {exc.strerror}"))
             raise typer.Exit(2) from None
+        except RuntimeError as exc:  # Rerun's own "failed to create file"
+            err.print(error_text(f"cannot write {rerun}: {exc}"))
+            raise typer.Exit(2) from None
         raise typer.Exit(0 if all(m.passed for m in result.engagements) else 1)
+
+
+def _check_tolerances(
+    peak_tol: float, time_tol: float, nrmse_tol: float, max_lag: float | None
+) -> None:
+    """Refuse a tolerance that would make every engagement fail (or pass) by typo."""
+    for option, value in (
+        ("--peak-tol-pct", peak_tol),
+        ("--time-tol-ms", time_tol),
+        ("--nrmse-tol", nrmse_tol),
+    ):
+        if not (math.isfinite(value) and value > 0):
+            raise CompareError(f"{option} = {value:g}: must be a number > 0")
+    if max_lag is not None and not (math.isfinite(max_lag) and max_lag >= 0):
+        raise CompareError(f"--max-lag-ms = {max_lag:g}: must be a number >= 0")
+
+
+def _check_outputs(
+    write_params: Path | None, plot: Path | None, rerun: Path | None, force: bool
+) -> None:
+    """Check every output before the comparison runs: nothing written over unasked."""
+    for option, path, ext in (
+        ("--write-params", write_params, ".toml"),
+        ("--rerun", rerun, ".rrd"),
+    ):
+        if path is None:
+            continue
+        if path.suffix.lower() != ext:
+            raise CompareError(f"{option} {path}: the extension must be {ext}")
+        if not path.resolve().parent.is_dir():
+            raise CompareError(
+                f"{option} {path}: the folder {path.resolve().parent} does not exist"
+            )
+        if path.is_dir():
+            raise CompareError(f"{option} {path}: is a folder")
+        if path.exists() and not force:
+            raise CompareError(f"{option} {path}: exists already; --force to replace it")
+    if plot is not None:
+        if plot.exists() and not plot.is_dir():
+            raise CompareError(f"--plot {plot}: is a file; --plot names a folder for the PNGs")
+        if plot.is_dir() and any(plot.iterdir()) and not force:
+            raise CompareError(f"--plot {plot}: not empty; a new folder, or --force")

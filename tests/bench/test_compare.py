@@ -356,6 +356,13 @@ def test_cli_text_table_and_exit_code_1_on_a_tolerance_failure(plain: Path) -> N
         (["--fit", "rig.k_rg", "--bounds", "rig.c_rg=1:2"], "not one of the parameters"),
         (["--fit", "rig.k_rg", "--bounds", "rig.k_rg=500"], "give name=lo:hi"),
         (["--fit", "rig.k_rg", "--bounds", "rig.k_rg=5:9,rig.k_rg=1:2"], "given twice"),
+        # A tolerance that would fail (or pass) every engagement by typo.
+        (["--peak-tol-pct", "-5"], "--peak-tol-pct = -5: must be a number > 0"),
+        (["--time-tol-ms", "nan"], "--time-tol-ms = nan: must be a number > 0"),
+        (["--nrmse-tol", "0"], "--nrmse-tol = 0: must be a number > 0"),
+        (["--max-lag-ms", "-3"], "--max-lag-ms = -3: must be a number >= 0"),
+        (["--rerun", "/no/such/dir/c.rrd"], "does not exist"),
+        (["--rerun", "c.txt"], "the extension must be .rrd"),
     ],
 )
 def test_cli_input_errors_exit_2(plain: Path, args: list[str], message: str) -> None:
@@ -363,6 +370,22 @@ def test_cli_input_errors_exit_2(plain: Path, args: list[str], message: str) -> 
     assert res.exit_code == 2, res.output
     assert message in res.output
     assert "Traceback" not in res.output
+
+
+def test_no_output_is_replaced_without_force(plain: Path, tmp_path: Path) -> None:
+    taken = tmp_path / "c.rrd"
+    taken.write_bytes(b"an earlier comparison")
+    plots = tmp_path / "plots"
+    plots.mkdir()
+    (plots / "notes.txt").write_text("mine")
+    for args in (["--rerun", str(taken)], ["--plot", str(plots)]):
+        res = runner.invoke(app, ["compare", str(plain), *args], env=WIDE)
+        assert res.exit_code == 2, res.output
+        assert "exists already" in res.output or "not empty" in res.output, res.output
+    assert taken.read_bytes() == b"an earlier comparison"
+    res = runner.invoke(app, ["compare", str(plain), "--rerun", str(taken), "--force"], env=WIDE)
+    assert res.exit_code == 0, res.output
+    assert taken.read_bytes() != b"an earlier comparison"
 
 
 def test_a_missing_file_is_named_once() -> None:
