@@ -169,6 +169,9 @@ def simulate_cmd(
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Draw speeds, torques, travel, stages (PNG).")
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Let --out and --plot replace existing files.")
+    ] = False,
 ) -> None:
     """Simulate gear shifts of the EV powertrain, or one engagement on the test rig.
 
@@ -193,9 +196,18 @@ def simulate_cmd(
     if plot is not None and plot.suffix.lower() != ".png":
         _fail(f"--plot {plot}: the extension must be .png")
     for opt, target in (("--out", out), ("--plot", plot)):
-        # Check before the run, so a typo does not cost the simulation.
-        if target is not None and not target.resolve().parent.is_dir():
+        # Check before the run, so a typo does not cost the simulation and a failure
+        # leaves neither file.
+        if target is None:
+            continue
+        if not target.resolve().parent.is_dir():
             _fail(f"{opt} {target}: the folder {target.resolve().parent} does not exist")
+        if target.is_dir():
+            _fail(f"{opt} {target}: is a folder")
+        if target.exists() and not force:
+            _fail(f"{opt} {target}: exists already; --force to replace it")
+    if out is not None and plot is not None and out.resolve() == plot.resolve():
+        _fail(f"--out and --plot name one file, {out}")
     try:
         params = load_params(params_file)
         params = _apply_options(params, dspeed_rpm, motor_inertia, demand_torque, torque_phase)

@@ -87,6 +87,20 @@ def test_output_folder_is_checked_before_the_run(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "cannot read" in res.output
 
 
+def test_outputs_are_never_replaced_without_force(tmp_path: Path) -> None:
+    out, png = tmp_path / "c.csv", tmp_path / "p.png"
+    out.write_text("an earlier run")
+    res = runner.invoke(app, ["simulate", "--out", str(out), "--plot", str(png)])
+    assert res.exit_code == 2 and "exists already" in res.output, res.output
+    assert out.read_text() == "an earlier run" and not png.exists()  # neither written
+    (tmp_path / "d.csv").mkdir()
+    res = runner.invoke(app, ["simulate", "--out", str(tmp_path / "d.csv")])
+    assert res.exit_code == 2 and "is a folder" in res.output, res.output
+    res = runner.invoke(app, ["simulate", "--out", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    assert out.read_text().startswith("t [s],")
+
+
 def test_multi_shift_path_saves_and_plots(tmp_path: Path) -> None:
     csv, png = tmp_path / "m.csv", tmp_path / "m.png"
     res = runner.invoke(
