@@ -91,9 +91,13 @@ def simulate_cmd(
         ),
     ] = Topology.vehicle,
     direction: Annotated[
-        Direction,
-        typer.Option("--direction", help="Rig only: which side is faster when the valve fires."),
-    ] = Direction.sleeve_faster,
+        Direction | None,
+        typer.Option(
+            "--direction",
+            help="Rig only: which side is faster when the valve fires \\[default: sleeve-faster].",
+            show_default=False,
+        ),
+    ] = None,
     path: Annotated[
         str | None,
         typer.Option(
@@ -216,6 +220,11 @@ def simulate_cmd(
             raise ParameterError(
                 "--path/--from-gear/--to-gear: the rig has one gear; leave them out"
             )
+        if not rig and direction is not None:
+            raise ParameterError(
+                "--direction: the vehicle's shift control sets the direction; it is for "
+                "--topology rig"
+            )
         params = _apply_variant_options(params, synchronizer, topology, spring, chamfer_deg)
         if rig:
             gears: tuple[int, ...] = (1,)
@@ -228,7 +237,7 @@ def simulate_cmd(
             motor_rpm=motor_rpm if motor_rpm is not None else (500.0 if rig else 1800.0),
             topology=topology.value,
             synchronizer=synchronizer.value,
-            direction=direction.value,
+            direction=(direction or Direction.sleeve_faster).value,
             profile=profile.value,
             restore=not no_restore,
             params=params,

@@ -298,7 +298,8 @@ def age_warning(
     days = age.total_seconds() / 86400.0
     if days > max_age_days:
         return (
-            f"calibration {cal.id} of sensor {cal.sensor_id} is {days:.0f} days old "
+            f"calibration {cal.id} of sensor {cal.sensor_id} is {days:.0f} "
+            f"day{'' if round(days) == 1 else 's'} old "
             f"(created {cal.created}); the limit is {max_age_days:g} days: recalibrate"
         )
     if days < 0:

@@ -267,7 +267,7 @@ def read_csv_rows(
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a BOM (Excel's "CSV UTF-8") dropped
     except OSError as exc:
         raise PointsError(f"{path}: cannot read ({exc.strerror})") from None
     except UnicodeDecodeError:

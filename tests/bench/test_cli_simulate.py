@@ -59,6 +59,8 @@ def test_simulate_rejects_bad_input(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "unknown gear 4" in res.output
     res = runner.invoke(app, ["simulate", "--out", str(tmp_path / "x.txt")])
     assert res.exit_code == 2 and ".csv or .npz" in res.output
+    res = runner.invoke(app, ["simulate", "--direction", "sleeve-slower"])  # a vehicle shift
+    assert res.exit_code == 2 and "--direction" in res.output and "--topology rig" in res.output
     bad = tmp_path / "p.toml"
     bad.write_text("[powertrain]\nj_m = -1\n")
     res = runner.invoke(app, ["simulate", "--params", str(bad)])

@@ -51,6 +51,14 @@ def test_optional_columns_and_defaults(tmp_path: Path) -> None:
     assert pts[0].n_samples == 1000 and pts[3].voltage_std_v is None
 
 
+def test_a_byte_order_mark_is_not_part_of_the_first_column(tmp_path: Path) -> None:
+    # Excel's "CSV UTF-8" starts the file with one.
+    path = tmp_path / "bom.csv"
+    path.write_bytes("\ufefftorque_nm,voltage_v\n0,2\n10,2.4\n".encode())
+    pts = read_points_csv(path, PointDefaults(bar_length_m=1.0))
+    assert [p.torque_nm for p in pts] == [0.0, 10.0]
+
+
 def test_known_torque_column_alone(tmp_path: Path) -> None:
     pts = read_points_csv(
         write(tmp_path, "torque_nm,voltage_v,u_torque_nm\n0,2,0.01\n10,2.4,0.01\n")
