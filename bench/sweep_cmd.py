@@ -20,6 +20,7 @@ from rich.table import Table
 
 from bench.study import SHIPPED, StudyFileError, load
 from bench.sweep import (
+    RESULTS,
     EngineError,
     SweepError,
     SweepResult,
@@ -164,10 +165,17 @@ def register(app: typer.Typer) -> None:
             return
         if dry_run:
             n = len(points or [])
+            where = out or default_out(st)
             console.print(
                 f"{st.name}: {n} points over {', '.join(st.factor_names)}; "
-                f"metrics {', '.join(st.spec.outputs.metrics)}; out {out or default_out(st)}"
+                f"metrics {', '.join(st.spec.outputs.metrics)}; out {where}"
             )
+            if (where / RESULTS).exists() and not resume:
+                console.print(
+                    f"[yellow]note:[/] {where / RESULTS} exists: the run needs --resume (to "
+                    "continue that sweep) or another --out",
+                    highlight=False,
+                )
             return
         with Progress(
             TextColumn("{task.description}"),

@@ -300,6 +300,10 @@ def test_cli_sweep_runs_and_reports(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "--resume" in res.output
     res = runner.invoke(app, ["sweep", str(path), "--dry-run"])
     assert res.exit_code == 0 and "6 points" in res.output
+    res = runner.invoke(
+        app, ["sweep", str(path), "--dry-run", "--out", str(out)], env={"COLUMNS": "300"}
+    )
+    assert res.exit_code == 0 and "exists: the run needs --resume" in res.output, res.output
 
 
 @pytest.mark.parametrize(
