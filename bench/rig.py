@@ -395,6 +395,9 @@ class _IoBackend(Backend):
             timeout_s=m.can_timeout_s,
             stale_after_s=m.can_stale_after_s,
             heartbeat_timeout_s=m.can_heartbeat_timeout_s,
+            # The I/O unit (made after the motor, for the valve) keeps its heartbeat while
+            # the drive is waited for: a slow state change must not trip its watchdog.
+            idle=lambda: ctx.unit.keep_alive() if ctx.unit is not None else None,
         )
         ctx.closers.append(drv.close)
         drv.connect()

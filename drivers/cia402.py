@@ -265,6 +265,7 @@ class Cia402Motor(MotorSpeedController):
         stale_after_s: float = 0.05,
         heartbeat_timeout_s: float = 0.25,
         host_node_id: int = 127,
+        idle: Callable[[], None] | None = None,
     ) -> None:
         super().__init__(name, max_speed_rpm=max_speed_rpm, max_torque_nm=max_torque_nm or 0.0)
         if not 1 <= node_id <= 127:
@@ -284,6 +285,9 @@ class Cia402Motor(MotorSpeedController):
         self._hb_period_ns = round(heartbeat_timeout_s * 1e9 / 4)
         self._hb_sent_ns: int | None = None
         self.host_node_id = host_node_id
+        # Called in every wait (a state change, an SDO reply): what else must keep going
+        # meanwhile, such as the I/O unit's heartbeat on the same rig.
+        self._idle = idle
         self._now_ns = now_ns
         self.node_id = node_id
         self._iface, self._channel, self._bitrate = interface, channel, bitrate
@@ -490,6 +494,8 @@ class Cia402Motor(MotorSpeedController):
                 code = self._emcy_code
                 raise DriveFault(self.name, f"fault 0x{code:04x} while waiting for {what}", code)
             self._heartbeat_if_due()  # a long state change must not look like a lost host
+            if self._idle is not None:
+                self._idle()
             left = deadline - time.monotonic()
             if left <= 0:
                 sw = "none" if self._sw is None else f"0x{self._sw:04x} ({self.state})"

@@ -173,6 +173,11 @@ class IoUnit:
         if self._last_hb_ns is not None and self._now_ns() - self._last_hb_ns >= self._hb_ns:
             self.heartbeat()
 
+    def keep_alive(self) -> None:
+        """Send the heartbeat if it is due, nothing else: for another device's long wait
+        (a drive's state change), so the unit's watchdog does not take it for a dead host."""
+        self._heartbeat_if_due()
+
     def service(self) -> None:
         """Send the heartbeat when due, take in what arrived; call once per tick."""
         self._heartbeat_if_due()

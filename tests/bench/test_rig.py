@@ -178,3 +178,21 @@ def test_values_the_simulated_devices_refuse_are_rig_file_errors(
     assert str(e.value).startswith(f"{p}: ") and expect in str(e.value)
     res = runner.invoke(app, ["rig", "check", str(p)])
     assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+
+
+def test_the_rigs_io_unit_keeps_its_heartbeat_while_the_can_drive_is_waited_for(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from drivers.iounit.unit import IoUnit
+
+    calls: list[int] = []
+    orig = IoUnit.keep_alive
+    monkeypatch.setattr(IoUnit, "keep_alive", lambda self: (calls.append(1), orig(self))[1])
+    rig = rigmod.build(*[rigmod.parse(*rigmod.resolve("emulated"))], "<emulated>")
+    try:
+        assert rig.io_unit is not None and rig.backends["motor"] == "emulated"
+        calls.clear()
+        rig.motor.enable()
+        assert calls, "the drive's waits did not keep the I/O unit's heartbeat going"
+    finally:
+        rig.close()

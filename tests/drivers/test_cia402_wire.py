@@ -321,3 +321,12 @@ def test_heartbeat_off_configures_nothing() -> None:
     assert not any(data[1:3] == bytes((0x16, 0x10)) for cid, data in f if cid == SDO_RX)
     with pytest.raises(ValueError, match="host_node_id"):
         d.Cia402Motor(lambda: 0, interface="virtual", channel="x", node_id=5, host_node_id=5)
+
+
+def test_every_wait_keeps_the_rigs_other_heartbeats_going() -> None:
+    # On a rig the I/O unit's heartbeat must not stop while a drive's state change is
+    # waited for (its watchdog would take that for a dead host).
+    calls: list[int] = []
+    with _linked(idle=lambda: calls.append(1)) as lk:  # type: ignore[arg-type]
+        lk.drv.enable()
+    assert calls  # called while the three state changes were awaited
