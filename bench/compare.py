@@ -734,8 +734,13 @@ def load_saved_simulation(path: Path) -> list[tuple[float, ModelRun]]:
     try:
         with np.load(path) as z:
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise CompareError(f"{path}: not a saved simulation (.npz): {exc}") from None
+    except OSError as exc:
+        raise CompareError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except (ValueError, AttributeError):  # not an .npz: numpy says "pickled data" for any file
+        raise CompareError(
+            f"{path}: not a saved simulation (.npz); save one with harpoon-bench simulate "
+            "--topology rig --out FILE.npz"
+        ) from None
     need = {"t", "t_sensor", "w_brake", "w_motor", "shift_engage_start_s", "shift_dspeed_rpm"}
     missing = need - set(data)
     if missing:

@@ -167,6 +167,13 @@ def register(app: typer.Typer) -> None:
         tol = Tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
         try:
             _check_tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
+            if brake_current is not None and not (
+                math.isfinite(brake_current) and brake_current >= 0
+            ):
+                raise CompareError(
+                    f"--brake-field-current-a = {brake_current:g}: must be a field current "
+                    "of 0 A or more"
+                )
             _check_outputs(write_params, plot, rerun, force)
             for given, option in ((write_params, "--write-params"), (bounds_text, "--bounds")):
                 if given is not None and fit_names is None:

@@ -363,6 +363,8 @@ def test_cli_text_table_and_exit_code_1_on_a_tolerance_failure(plain: Path) -> N
         (["--max-lag-ms", "-3"], "--max-lag-ms = -3: must be a number >= 0"),
         (["--rerun", "/no/such/dir/c.rrd"], "does not exist"),
         (["--rerun", "c.txt"], "the extension must be .rrd"),
+        (["--brake-field-current-a", "-1"], "--brake-field-current-a = -1: must be"),
+        (["--against", "README.md"], "not an MCAP file"),
     ],
 )
 def test_cli_input_errors_exit_2(plain: Path, args: list[str], message: str) -> None:
@@ -386,6 +388,14 @@ def test_no_output_is_replaced_without_force(plain: Path, tmp_path: Path) -> Non
     res = runner.invoke(app, ["compare", str(plain), "--rerun", str(taken), "--force"], env=WIDE)
     assert res.exit_code == 0, res.output
     assert taken.read_bytes() != b"an earlier comparison"
+
+
+def test_a_file_that_is_not_an_npz_says_what_to_give(plain: Path, tmp_path: Path) -> None:
+    fake = tmp_path / "sim.npz"
+    fake.write_text("not numpy")
+    res = runner.invoke(app, ["compare", str(plain), "--against", str(fake)], env=WIDE)
+    assert res.exit_code == 2 and "not a saved simulation (.npz)" in res.output, res.output
+    assert "pickled" not in res.output
 
 
 def test_a_missing_file_is_named_once() -> None:
