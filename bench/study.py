@@ -125,6 +125,11 @@ class Factor(FileModel):
                 raise ValueError(f"{self.name}: range {list(self.range)} is empty; need low < high")
             if self.log and lo <= 0.0:
                 raise ValueError(f"{self.name}: a log range needs low > 0, got {lo}")
+            if self.steps == 1:  # a grid of one point over a range is its low end only
+                raise ValueError(
+                    f"{self.name}: steps = 1 over range {list(self.range)} would run the low "
+                    f"end only; give steps >= 2, or values = [{lo:g}] for one value"
+                )
         elif self.steps is not None or self.log:
             raise ValueError(f"{self.name}: 'steps' and 'log' go with 'range', not 'values'")
         return self
@@ -141,8 +146,6 @@ class Factor(FileModel):
         assert self.range is not None
         lo, hi = self.range
         n = self.steps or 0
-        if n == 1:
-            return [lo]
         grid = np.geomspace(lo, hi, n) if self.log else np.linspace(lo, hi, n)
         return [float(v) for v in grid]
 

@@ -58,6 +58,8 @@ def test_unknown_factor_lists_the_known_ones(tmp_path: Path) -> None:
         ('name = "powertrain.j_m"\nvalues = [0.04, -1.0]', "factor powertrain.j_m: value -1.0"),
         ('name = "control.dspeed_rpm"\nrange = [0, 30]\nsteps = 2\nlog = true', "low > 0"),
         ('name = "scenario.profile"\nvalues = ["step", "ramp"]', "scenario.profile"),
+        ('name = "control.dspeed_rpm"\nrange = [10, 30]\nsteps = 1', "would run the low end only"),
+        ('name = "control.dspeed_rpm"\nvalues = ["20"]', "control.dspeed_rpm"),  # a string
     ],
 )
 def test_bad_factors_are_refused(tmp_path: Path, factor: str, needle: str) -> None:
