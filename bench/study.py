@@ -47,6 +47,27 @@ GRID_LIMIT = 1_000_000
 
 # Scenario fields a factor may set (params has factors of its own).
 SCENARIO_FIELDS = tuple(f.name for f in dataclasses.fields(Scenario) if f.name != "params")
+_SCENARIO_TYPES = {f.name: str(f.type) for f in dataclasses.fields(Scenario)}
+
+
+def _scenario_type_problem(key: str, value: Any) -> str:
+    """What is wrong with a [scenario] value's type ("" if nothing): no value is coerced."""
+    want = _SCENARIO_TYPES.get(key, "")
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    ok = {
+        "float": number,
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "bool": isinstance(value, bool),
+        "str": isinstance(value, str),
+        "tuple[int, ...]": isinstance(value, list | tuple)
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in value),
+    }.get(want, True)
+    if ok:
+        return ""
+    what = {"float": "a number", "int": "an integer", "bool": "true or false", "str": "a string"}
+    return f"scenario.{key} = {value!r}: must be {what.get(want, 'a list of gears (integers)')}"
+
+
 # Metrics: the keys of Result.summary() for the whole run, and each SHIFT phase's own.
 RUN_METRICS = (
     "torque_peak_nm",
@@ -236,11 +257,14 @@ class StudyFile(FileModel):
                 seen.add(base)
             else:
                 seen.update(f"{base}[{i}]" for i in range(PARAM_FACTORS.get(base) or 0))
-        for key in self.scenario:
+        for key, value in self.scenario.items():
             if key not in SCENARIO_FIELDS:
                 raise ValueError(
                     f"scenario.{key}: unknown field; known: {', '.join(SCENARIO_FIELDS)}"
                 )
+            problem = _scenario_type_problem(key, value)
+            if problem:
+                raise ValueError(problem)
         return self
 
 

@@ -66,6 +66,24 @@ def test_bad_factors_are_refused(tmp_path: Path, factor: str, needle: str) -> No
     assert needle in error(study_text(f"[[factor]]\n{factor}\n"), tmp_path)
 
 
+@pytest.mark.parametrize(
+    ("scenario", "needle"),
+    [
+        ('motor_rpm = "fast"', "scenario.motor_rpm = 'fast': must be a number"),
+        ("restore = 1", "scenario.restore = 1: must be true or false"),
+        ('gears = [1, "2"]', "must be a list of gears"),
+    ],
+)
+def test_a_scenario_value_of_the_wrong_type_names_its_key(
+    tmp_path: Path, scenario: str, needle: str
+) -> None:
+    key = scenario.split(" = ")[0]
+    text = study_text('[[factor]]\nname = "control.dspeed_rpm"\nvalues = [10.0]\n')
+    lines = [ln for ln in text.splitlines() if not ln.startswith(f"{key} = ")]
+    text = "\n".join(lines).replace("[scenario]", f"[scenario]\n{scenario}", 1) + "\n"
+    assert needle in error(text, tmp_path)
+
+
 def test_a_field_cannot_be_set_twice(tmp_path: Path) -> None:
     text = study_text(
         '[[factor]]\nname = "synchronizer.k_rg"\nvalues = [1000]\n'
