@@ -226,7 +226,8 @@ def show_cmd(
                     "age_warning": warning,
                     **_meta(cal),
                     "points": [p.to_dict() for p in cal.points],
-                }
+                },
+                indent=2,
             )
         )
     else:
@@ -258,6 +259,8 @@ def check_cmd(
     """
     cal = _load(cal_file)
     warning = age_warning(cal, max_age_days)
+    if warning and "dated in the future" in warning:
+        _fail(f"{cal_file}: {warning}: a clock was wrong when it was made, or it was edited")
     if warning:
         console.print(f"[bold yellow]warning:[/] {warning}")
         raise typer.Exit(1)

@@ -505,3 +505,15 @@ def test_settle_never_writes_over_its_input_or_an_existing_file(tmp_path: Path) 
         ],
     )
     assert res.exit_code == 2 and "--window-s = 0: must be > 0" in res.stderr, res.output
+
+
+def test_a_calibration_dated_in_the_future_is_a_bad_file(tmp_path: Path) -> None:
+    cal = tmp_path / "f.json"
+    res = runner.invoke(
+        app, ["calibrate", "fit", "--example", "--date", "2099-01-01", "--out", str(cal)]
+    )
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["calibrate", "check", str(cal)])
+    assert res.exit_code == 2 and "dated in the future" in res.stderr, res.output  # not 1
+    res = runner.invoke(app, ["calibrate", "show", str(cal), "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["file"] == str(cal)
