@@ -136,6 +136,28 @@ def remaining_conditions(sequence: Sequence, resume: Path) -> tuple[list[Conditi
     return todo, f"{resume} ({state.value}: {old.status.reason or 'no reason recorded'})"
 
 
+def ramp_warning(conditions: list[Condition], cfg: rigs.RigConfig, steps_timeout_s: float) -> str:
+    """A warning when the safe state's ramp-down would outlast stop_ramp_timeout_s.
+
+    Past the timeout the drive is disabled at whatever speed it has and the motor coasts,
+    so a sequence whose top speed takes longer to ramp down than that stops uncontrolled.
+    The ramp is the rig file's for a simulated or emulated drive; a real drive's own
+    deceleration decides on hardware, which the bench does not know.
+    """
+    if cfg.motor.backend == "hardware" or not conditions:
+        return ""
+    top = max(abs(c.motor_rpm) + abs(c.signed_dspeed_rpm) for c in conditions)
+    need_s = top / cfg.motor.ramp_rpm_per_s
+    if need_s <= steps_timeout_s:
+        return ""
+    return (
+        f"warning: stop_ramp_timeout_s = {steps_timeout_s:g} s is shorter than the ramp down "
+        f"from the sequence's top speed, {top:g} rpm at {cfg.motor.ramp_rpm_per_s:g} rpm/s "
+        f"({need_s:.1f} s): a stop at that speed disables the drive at speed and the motor "
+        "coasts"
+    )
+
+
 def brake_notes(conditions: list[Condition], cfg: rigs.RigConfig, base: Path) -> list[str]:
     """What the run tells the operator about the brake before it starts (one line, or none).
 
@@ -323,6 +345,9 @@ def run_sequence(
     notes = brake_notes(conditions, cfg, base)
     for line in notes:
         notify(line)
+    ramp_note = ramp_warning(conditions, cfg, seq.spec.steps.stop_ramp_timeout_s)
+    if ramp_note:
+        notify(ramp_note)
     if cfg.motor.backend != "hardware":
         # Compile the simulated plant now, not at its first use inside the control loop,
         # where the stall would trip the watchdog (a fresh install compiles for a minute).
@@ -404,6 +429,9 @@ def run_sequence(
             for line in notes:
                 kind = EventKind.warning if line.startswith("warning") else EventKind.info
                 recorder(Event(the_rig.clock.now_ns(), kind, "brake setting", detail=line))
+            if ramp_note:
+                t_ns = the_rig.clock.now_ns()
+                recorder(Event(t_ns, EventKind.warning, "stop ramp", detail=ramp_note))
 
         def row_out(row: ResultRow) -> None:
             if rows_csv is not None:

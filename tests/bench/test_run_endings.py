@@ -516,3 +516,19 @@ def test_a_recorder_that_fails_mid_run_ends_the_run_in_error_not_a_traceback(
     assert o.exit_code == EXIT_ERROR
     assert "recording failed" in o.status.reason and "No space left" in o.status.reason
     assert o.safe.complete_ns >= 0  # the rig went through its safe state first
+
+
+def test_a_stop_ramp_timeout_shorter_than_the_ramp_down_is_warned_of(tmp_path: Path) -> None:
+    # 540 rpm at the sim rig's 2000 rpm/s takes 0.27 s to ramp down; 0.1 s would end a
+    # stop at that speed with the drive disabled at speed, coasting.
+    notes: list[str] = []
+    text = SHORT.replace("[steps]\n", "[steps]\nstop_ramp_timeout_s = 0.1\n")
+    res = _run(tmp_path, text=text, notify=notes.append)
+    warned = [n for n in notes if "stop_ramp_timeout_s = 0.1 s" in n]
+    assert len(warned) == 1 and "540 rpm at 2000 rpm/s (0.3 s)" in warned[0], notes
+    rec = read(res.recording)  # type: ignore[arg-type]
+    assert [e.detail for e in rec.events if e.name == "stop ramp"] == warned
+    (tmp_path / "q").mkdir()
+    quiet: list[str] = []
+    _run(tmp_path / "q", notify=quiet.append)  # the default 10 s: no warning
+    assert not any("stop_ramp_timeout_s" in n for n in quiet)
