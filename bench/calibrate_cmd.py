@@ -330,7 +330,7 @@ def _steps_table(
 ) -> Table:
     table = Table(title=f"steps ({window_s:g} s window, {threshold_v * 1e3:g} mV threshold)")
     for col in ("step", "t [s]", "load", "series", "V", "std [mV]", "settled after", "status"):
-        table.add_column(col, justify="right")
+        table.add_column(escape(col), justify="right")  # "[s]", "[mV]": not markup
     settled = iter(zip(res.points, res.settle_time_s, strict=True))
     rejected = {r.index: r.reason for r in res.rejected}
     for i, step in enumerate(steps):

@@ -284,9 +284,11 @@ def test_settle_then_fit(tmp_path: Path) -> None:
             "--window-s",
             "0.5",
         ],
+        env={"COLUMNS": "200"},
     )
     assert res.exit_code == 0, res.output
     assert "not settled" in res.stdout
+    assert "[mV]" in res.stdout and "[s]" in res.stdout  # units printed, not taken as markup
     assert "7 points written" in " ".join(res.stderr.split())
     fit = json.loads(
         runner.invoke(app, ["calibrate", "fit", str(points), "--json", "--no-write"]).stdout
