@@ -148,6 +148,13 @@ class MotorSection(FileModel):
     # 0x6007 = 3); 0: not configured, for a drive without a heartbeat consumer.
     can_heartbeat_timeout_s: Annotated[float, Field(ge=0, le=65.535)] = 0.25
 
+    @field_validator("can_heartbeat_timeout_s")
+    @classmethod
+    def _heartbeat_off_or_real(cls, v: float) -> float:
+        if 0 < v < 0.01:
+            raise ValueError(f"{v:g} s: 0 (off) or at least 0.01 s (ms on the wire)")
+        return v
+
     @field_validator("can_interface")
     @classmethod
     def _known_interface(cls, v: str | None) -> str | None:

@@ -240,6 +240,13 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
     def on_int(_sig: int, _frame: FrameType | None) -> None:
         nonlocal presses
         presses += 1
+        if seq.in_safe_state:
+            seq.request_stop(
+                RunState.aborted, "operator: Ctrl-C", immediate=True,
+                exit_code=EXIT_ABORTED, action="ctrl-c",
+            )  # fmt: skip
+            tell("Ctrl-C: the safe state is running; it finishes first")
+            return
         if presses == 1:
             seq.request_stop(
                 RunState.aborted,
@@ -274,6 +281,8 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
 
     old = {signal.SIGINT: signal.signal(signal.SIGINT, on_int)}
     for sig in _STOP_SIGNALS:
+        if signal.getsignal(sig) is signal.SIG_IGN:
+            continue  # ignored by whoever started us (nohup for SIGHUP): kept so
         old[sig] = signal.signal(sig, on_term)
     try:
         yield
@@ -410,9 +419,8 @@ def run_sequence(
                         path = default_path(seq)  # the default name was taken meanwhile
                         continue
                     why = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-                    raise RunInputError(
-                        f"--out {path}: cannot create the recording: {why}"
-                    ) from None
+                    where = f"--out {path}" if out is not None else f"recording {path}"
+                    raise RunInputError(f"{where}: cannot create the recording: {why}") from None
             assert recorder is not None
             recorder.attach("rig.toml", text.encode("utf-8"), "application/toml")
             recorder.attach("sequence.toml", seq.text.encode("utf-8"), "application/toml")

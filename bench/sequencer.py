@@ -19,6 +19,7 @@ ignored until it is done. The reason is recorded with the final status.
 from __future__ import annotations
 
 import math
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -243,7 +244,12 @@ class Sequencer:
         self._detector: EngagementDetector | None = None
         self._recovering = False
         self._last_row_ok = True
-        self._stop: StopRequest | None = None
+        # Two slots, each written once: a signal handler that lands inside another's
+        # request_stop (CPython nests them) cannot overwrite a "stop now" with a "finish
+        # the engagement", whichever of them got there first.
+        self._stop_now: StopRequest | None = None
+        self._stop_later: StopRequest | None = None
+        self._motor_expected_on = False  # the run enabled the drive; it must stay enabled
         self._stop_noted: StopRequest | None = None
         # Reentrant: a signal handler runs on the loop's thread, and may interrupt the
         # loop's own request_stop (a trip) while it holds the lock.
@@ -290,9 +296,21 @@ class Sequencer:
                 # request is noted (an operator event at the end), the ending stays as it was.
                 self._safe_stops.append(req)
                 return
-            cur = self._stop
-            if cur is None or (immediate and not cur.immediate):
-                self._stop = req
+            if immediate:
+                if self._stop_now is None:
+                    self._stop_now = req
+            elif self._stop_later is None:
+                self._stop_later = req
+
+    @property
+    def _stop(self) -> StopRequest | None:
+        """The stop in force: the first immediate request, else the first other one."""
+        return self._stop_now or self._stop_later
+
+    @property
+    def in_safe_state(self) -> bool:
+        """True while the run is ending (the safe state, and the moment before it)."""
+        return self._in_safe
 
     @property
     def stop_requested(self) -> StopRequest | None:
@@ -366,6 +384,10 @@ class Sequencer:
                 )
         finally:
             self._watchdog_armed = False
+            # From here a stop request changes nothing: the run is ending either way, and a
+            # request that lands before the safe state starts must not turn "completed"
+            # into "aborted" (it is noted, as during the safe state).
+            self._in_safe = True
             if self._stop is not None:
                 try:
                     self._note_stop(self._stop)
@@ -507,6 +529,17 @@ class Sequencer:
                 immediate=True,
                 exit_code=EXIT_FAULT,
             )
+        elif self._motor_expected_on and not st.enabled:
+            # The drive switched itself off (a quick stop on a lost host heartbeat, its own
+            # protection): the run must not go on, nor its next setpoint re-enable it.
+            self._event(EventKind.fault, "motor", "disabled by the drive")
+            self.request_stop(
+                RunState.tripped,
+                "device fault: the motor drive left 'operation enabled' by itself "
+                "(a quick stop: lost host heartbeat, or its own protection)",
+                immediate=True,
+                exit_code=EXIT_FAULT,
+            )
         check = self.limits.check
         for c in check("motor_speed_rpm", st.speed_rpm):
             self._crossing(c)
@@ -578,6 +611,7 @@ class Sequencer:
                 )
             if not self._motor_enabled():
                 rig.motor.enable()
+            self._motor_expected_on = True
             rig.motor.set_speed_rpm(c.motor_rpm)
         elif step is Step.RELEASE:
             rig.valve.release()
@@ -760,9 +794,20 @@ class Sequencer:
         the end whatever happened before.
         """
         self._in_safe = True
+        restore = self._hold_interrupts()
         try:
-            self._safe_steps()
+            try:
+                self._safe_steps()
+            except BaseException as exc:  # whatever it was, the drive goes off
+                self.safe.problems.append(
+                    f"safe state: cut short by {type(exc).__name__}: {exc}; drive disabled"
+                )
+                try:
+                    self.rig.motor.disable()
+                except BaseException as exc2:
+                    self.safe.problems.append(f"safe state: motor disable failed: {exc2}")
         finally:
+            restore()
             self._in_safe = False
         seen: set[str] = set()
         for req in self._safe_stops:  # each action once: a held key must not flood the log
@@ -778,6 +823,31 @@ class Sequencer:
                 except Exception as exc:  # the run's own recording problem is reported
                     self.safe.problems.append(f"recording {req.action} failed: {exc}")
         self._safe_stops.clear()
+
+    def _hold_interrupts(self) -> Callable[[], None]:
+        """Turn Ctrl-C into a noted request while the safe state runs; return the undo.
+
+        Python's own handler (library use, no operator handlers installed) raises
+        KeyboardInterrupt wherever the loop is, which no guard around the device calls can
+        fully cover. The operator handlers of bench.run already only ask for a stop, and
+        are left as they are. Only the main thread can change a handler.
+        """
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            return lambda: None
+
+        def noted(_sig: int, _frame: object) -> None:
+            self._safe_stops.append(
+                StopRequest(RunState.aborted, "Ctrl-C", True, EXIT_ABORTED, "ctrl-c")
+            )
+
+        old = signal.signal(signal.SIGINT, noted)
+
+        def restore() -> None:
+            signal.signal(signal.SIGINT, old)
+
+        return restore
 
     def _safe_steps(self) -> None:
         rig, rep = self.rig, self.safe
@@ -808,6 +878,7 @@ class Sequencer:
         deadline = self.t_ns + round(self.steps.stop_ramp_timeout_s * NS)
         valve_deadline = self.t_ns + round(_VALVE_SAFE_TIMEOUT_S * NS)
         next_t = self.t_ns
+        clock_failures = 0
         while True:
             # Retried until they go through: one lost frame must not leave the valve
             # engaged or the drive holding its last setpoint.
@@ -856,9 +927,12 @@ class Sequencer:
             next_t += self.clock.tick_ns
             try:
                 self.clock.wait_until(next_t)
-            except BaseException as exc:
+                clock_failures = 0
+            except BaseException as exc:  # go on: the deadline bounds the loop
                 problem(f"safe state: clock failed: {type(exc).__name__}: {exc}")
-                break
+                clock_failures += 1
+                if clock_failures >= 50:  # a clock that never advances again: stop waiting
+                    break
         disabled = guarded("motor disable", rig.motor.disable) or guarded(
             "motor disable (again)", rig.motor.disable
         )

@@ -138,6 +138,11 @@ class Factor(FileModel):
             )
         if (self.values is None) == (self.range is None):
             raise ValueError(f"{self.name}: give exactly one of 'values' or 'range'")
+        if self.values is not None and self.name.startswith("scenario."):
+            for v in self.values:  # as strict as a [scenario] value: none is coerced
+                problem = _scenario_type_problem(self.name.removeprefix("scenario."), v)
+                if problem:
+                    raise ValueError(f"factor {problem}")
         if self.range is not None:
             lo, hi = self.range
             if not (math.isfinite(lo) and math.isfinite(hi)):

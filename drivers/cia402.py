@@ -43,6 +43,7 @@ ERROR_REGISTER = 0x1001
 CONSUMER_HEARTBEAT = 0x1016  # sub 1: host node id << 16 | timeout in ms
 HEARTBEAT_TIME = 0x1017
 ABORT_CONNECTION = 0x6007  # the drive's reaction to a lost host (heartbeat timeout)
+QUICK_STOP_OPTION = 0x605A  # 2: quick-stop ramp, then switch-on disabled (stays off)
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -157,6 +158,7 @@ def object_dictionary(
         _var("Error register", ERROR_REGISTER, 0, u8, "ro"),
         _var("Producer heartbeat time", HEARTBEAT_TIME, 0, u16, "rw"),
         _var("Abort connection option code", ABORT_CONNECTION, 0, i16, "rw", 1),
+        _var("Quick stop option code", QUICK_STOP_OPTION, 0, i16, "rw", 2),
         _var("Error code", ERROR_CODE, 0, u16, "ro"),
         _var("Controlword", CONTROLWORD, 0, u16, "rw"),
         _var("Statusword", STATUSWORD, 0, u16, "ro", STATE_BITS[SWITCH_ON_DISABLED]),
@@ -355,6 +357,9 @@ class Cia402Motor(MotorSpeedController):
                 CONSUMER_HEARTBEAT, (self.host_node_id << 16) | self._hb_timeout_ms, sub=1
             )
             self._sdo_write(ABORT_CONNECTION, ABORT_QUICK_STOP)
+            # ... and after it the drive stays off: the host's next controlword (it comes
+            # back after a stall) must not take it out of the quick stop again.
+            self._sdo_write(QUICK_STOP_OPTION, 2)
             self._heartbeat()
         self._sdo_write(MODES_OF_OPERATION, PROFILE_VELOCITY)
         mode = self._sdo_read(MODES_DISPLAY, signed=True)
@@ -495,7 +500,10 @@ class Cia402Motor(MotorSpeedController):
                 raise DriveFault(self.name, f"fault 0x{code:04x} while waiting for {what}", code)
             self._heartbeat_if_due()  # a long state change must not look like a lost host
             if self._idle is not None:
-                self._idle()
+                try:
+                    self._idle()
+                except Exception:  # that device's own service() reports it; this wait goes on
+                    pass
             left = deadline - time.monotonic()
             if left <= 0:
                 sw = "none" if self._sw is None else f"0x{self._sw:04x} ({self.state})"

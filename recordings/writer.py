@@ -115,6 +115,25 @@ class Recorder:
             raise RecordingError(
                 f"{self.path}: exists already; a recording is never overwritten"
             ) from None
+        try:
+            self._begin()
+        except BaseException:
+            # Nothing of a run is in it yet (a full disk at the header): no file is left
+            # to be taken for one, or to make the next run's name look taken.
+            self._file.close()
+            self.path.unlink(missing_ok=True)
+            self._file = self._writer = None
+            raise
+        self._thread = threading.Thread(target=self._run, name="harpoon-recorder", daemon=True)
+        self._thread.start()
+        for topic, unit in self.metadata.channels.items():
+            channel, plant = codec.split_signal_topic(topic)
+            self.declare(channel, unit, plant=plant)
+        return self
+
+    def _begin(self) -> None:
+        """Header, schemas, the events and results channels, the run record, 'running'."""
+        assert self._file is not None
         w = Writer(
             self._file,
             chunk_size=self._chunk_size,
@@ -139,12 +158,6 @@ class Recorder:
         w.add_metadata(codec.STATUS_RECORD, RunStatus(RunState.running).to_record())
         self._writer = w
         self._sync()
-        self._thread = threading.Thread(target=self._run, name="harpoon-recorder", daemon=True)
-        self._thread.start()
-        for topic, unit in self.metadata.channels.items():
-            channel, plant = codec.split_signal_topic(topic)
-            self.declare(channel, unit, plant=plant)
-        return self
 
     def declare(self, channel: str, unit: str, *, plant: bool = False) -> None:
         """Announce a channel before its first samples, so a run without them shows it empty.

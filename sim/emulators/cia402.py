@@ -288,8 +288,14 @@ class Cia402Emulator:
         elif cw & 0x0F == 0x07:  # switch on (or disable operation)
             if s in (d.READY, d.OPERATION_ENABLED, d.SWITCHED_ON):
                 new = d.SWITCHED_ON
-        elif cw & 0x0F == 0x0F and s in (d.SWITCHED_ON, d.QUICK_STOP):  # enable operation
+        elif cw & 0x0F == 0x0F and s == d.SWITCHED_ON:  # enable operation
             new = d.OPERATION_ENABLED
+        elif cw & 0x0F == 0x0F and s == d.QUICK_STOP:
+            # Back to operation enabled only with a quick-stop option code of 5-8 (CiA 402
+            # transition 16); 0-4 finish the ramp and go to switch-on disabled.
+            code = int.from_bytes(self.node.get_data(d.QUICK_STOP_OPTION, 0), "little")
+            if 5 <= code <= 8:
+                new = d.OPERATION_ENABLED
         self._set_state(new)
 
     def _set_state(self, new: str) -> None:

@@ -82,6 +82,12 @@ def write(tmp_path: Path, text: str) -> Path:
         ("[rig]\nloop_watchdog_s = 61\n" + GOOD, "rig.loop_watchdog_s"),
         ("[rig]\nloop_watchdog_s = 2.0\n" + GOOD, None),
         ('[rig]\npace = "yes"\n' + GOOD, "rig.pace"),  # no value taken by coercion
+        (
+            EMU_CAN.replace(
+                'transport = "canopen"', 'transport = "canopen"\ncan_heartbeat_timeout_s = 0.005'
+            ),
+            "motor.can_heartbeat_timeout_s",
+        ),
         ('[rig]\nseed = "7"\n' + GOOD, "rig.seed"),
         ("[calibration]\nrange_v = [0, 5]\n" + GOOD, None),  # integers are numbers
     ],

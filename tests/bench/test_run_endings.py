@@ -361,7 +361,7 @@ def _patched_in_safe(res_seq: list[Sequencer], device: str, method: str, fail): 
 
     def on_start(seq: Sequencer, _conds: object) -> None:
         res_seq.append(seq)
-        dev = getattr(seq.rig, device)
+        dev = getattr(seq.rig, device) if device else seq.rig  # "": the rig's own service()
         orig = getattr(dev, method)
         calls = [0]
 
@@ -477,7 +477,7 @@ def test_a_failed_read_in_the_safe_state_still_follows_the_motor_down(tmp_path: 
 
     hook = _at(1.0, lambda s: s.request_stop(
         RunState.aborted, "test stop", immediate=True, exit_code=EXIT_ABORTED))  # fmt: skip
-    res = _run(tmp_path, hook, on_start=_patched_in_safe(seqs, "encoder", "read", lost))
+    res = _run(tmp_path, hook, on_start=_patched_in_safe(seqs, "", "service", lost))
     o = res.outcome
     assert any("reading the devices failed" in p for p in o.safe.problems), o.safe.problems
     (seq,) = seqs
@@ -532,3 +532,78 @@ def test_a_stop_ramp_timeout_shorter_than_the_ramp_down_is_warned_of(tmp_path: P
     quiet: list[str] = []
     _run(tmp_path / "q", notify=quiet.append)  # the default 10 s: no warning
     assert not any("stop_ramp_timeout_s" in n for n in quiet)
+
+
+def test_a_ctrl_c_in_library_use_cannot_cut_the_safe_state_short(tmp_path: Path) -> None:
+    # No operator handlers (run_sequence's default): Python's own SIGINT handler would
+    # raise KeyboardInterrupt wherever the safe state is; it is held off there and noted.
+    seqs: list[Sequencer] = []
+
+    def press(_seq: Sequencer, n: int) -> None:
+        if n in (0, 5):  # at the start and in the middle of the ramp-down
+            os.kill(os.getpid(), signal.SIGINT)
+
+    hook = _at(1.0, lambda s: s.request_stop(
+        RunState.aborted, "test stop", immediate=True, exit_code=EXIT_ABORTED))  # fmt: skip
+    res = _run(tmp_path, hook, on_start=_patched_in_safe(seqs, "motor", "read", press))
+    _check_safe(res, RunState.aborted, "test stop", EXIT_ABORTED)  # ramped, disabled, no problem
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert ("ctrl-c", "ignored") in [(a, v) for a, v, _t in _operator_events(res)]
+
+
+def test_a_drive_that_switches_itself_off_stops_the_run_as_a_fault(tmp_path: Path) -> None:
+    # A CANopen drive's quick stop on a lost host heartbeat, or its own protection: the run
+    # must not go on as if the motor still turned under its speed loop.
+    res = _run(tmp_path, _at(1.0, lambda s: s.rig.motor.disable()))
+    _check_safe(  # a drive that is off cannot ramp: the motor coasts
+        res, RunState.tripped, "left 'operation enabled' by itself", EXIT_FAULT, ramped=False
+    )
+
+
+def test_a_stop_now_is_never_replaced_by_a_finish_the_engagement(tmp_path: Path) -> None:
+    # Whatever the order (a handler nested inside another's request_stop included).
+    seqs: list[Sequencer] = []
+
+    def on_start(seq: Sequencer, _c: object) -> None:
+        seqs.append(seq)
+
+    _run(tmp_path, on_start=on_start)
+    (seq,) = seqs
+    seq._stop_now = seq._stop_later = None
+    seq._in_safe = False
+    now = dict(immediate=True, exit_code=EXIT_ABORTED, action="sigterm")
+    later = dict(immediate=False, exit_code=EXIT_ABORTED, action="ctrl-c")
+    seq.request_stop(RunState.aborted, "now", **now)  # type: ignore[arg-type]
+    seq.request_stop(RunState.aborted, "later", **later)  # type: ignore[arg-type]
+    assert seq.stop_requested is not None and seq.stop_requested.reason == "now"
+    seq._stop_now = seq._stop_later = None
+    seq.request_stop(RunState.aborted, "later", **later)  # type: ignore[arg-type]
+    seq.request_stop(RunState.aborted, "now", **now)  # type: ignore[arg-type]
+    assert seq.stop_requested.reason == "now"  # type: ignore[union-attr]
+
+
+def test_an_ignored_sighup_stays_ignored(tmp_path: Path) -> None:
+    # nohup harpoon-bench run ...: a closed terminal must not stop the run.
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    seen: list[object] = []
+    try:
+        res = _run(tmp_path, _at(1.0, lambda _s: seen.append(signal.getsignal(signal.SIGHUP))),
+                   install_signals=True)  # fmt: skip
+    finally:
+        signal.signal(signal.SIGHUP, old)
+    assert seen == [signal.SIG_IGN]
+    _check_safe(res, RunState.completed, "", EXIT_OK)
+
+
+def test_a_recording_that_cannot_be_started_leaves_no_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mcap.writer import Writer
+
+    def disk_full(*_a: object, **_k: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Writer, "start", disk_full)
+    with pytest.raises(RunInputError, match="cannot create the recording: No space left"):
+        _run(tmp_path)
+    assert not list(tmp_path.glob("*.mcap")) and not list(tmp_path.glob("*.csv"))

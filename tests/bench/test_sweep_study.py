@@ -60,6 +60,8 @@ def test_unknown_factor_lists_the_known_ones(tmp_path: Path) -> None:
         ('name = "scenario.profile"\nvalues = ["step", "ramp"]', "scenario.profile"),
         ('name = "control.dspeed_rpm"\nrange = [10, 30]\nsteps = 1', "would run the low end only"),
         ('name = "control.dspeed_rpm"\nvalues = ["20"]', "control.dspeed_rpm"),  # a string
+        ('name = "scenario.motor_rpm"\nvalues = [true, 2294]', "scenario.motor_rpm = True"),
+        ('name = "scenario.restore"\nvalues = [0, 1]', "scenario.restore = 0: must be true"),
     ],
 )
 def test_bad_factors_are_refused(tmp_path: Path, factor: str, needle: str) -> None:

@@ -278,6 +278,7 @@ def test_connect_sets_the_drives_heartbeat_consumer_and_its_reaction() -> None:
     # 0x1016:01 = host 127 << 16 | 250 ms; 0x6007 = 3 (quick stop)
     assert bytes((0x23, 0x16, 0x10, 0x01, 250, 0, HOST, 0)) in sdo
     assert bytes((0x2B, 0x07, 0x60, 0x00, 3, 0, 0, 0)) in sdo
+    assert bytes((0x2B, 0x5A, 0x60, 0x00, 2, 0, 0, 0)) in sdo  # 0x605A = 2: stay off after
     start = f.index((NMT, bytes((0x01, NODE))))
     assert (HEARTBEAT, b"\x05") in f[:start]  # the first heartbeat before the start
 
@@ -302,6 +303,14 @@ def test_a_silent_host_gets_the_motor_quick_stopped_by_the_drive(link: Link) -> 
     for _ in range(180):  # 180 ms (+ < 63 since the last beat): nothing happens yet
         link.hw.tick()
     assert link.emu.state == d.OPERATION_ENABLED and link.emu.heartbeat_losses == 0
+    for _ in range(100):  # past the timeout: quick stop, ramping down
+        link.hw.tick()
+    assert link.emu.heartbeat_losses == 1 and link.emu.state == d.QUICK_STOP
+    # The host comes back after its stall and sends its setpoint (controlword 0x0F): with
+    # the quick-stop option code 2 that connect() set, the drive stays in its quick stop.
+    link.drv.set_speed_rpm(1500.0)
+    link.hw.tick()
+    assert link.emu.state != d.OPERATION_ENABLED
     for _ in range(3000):
         link.hw.tick()
     assert link.emu.heartbeat_losses == 1
