@@ -472,7 +472,7 @@ class Sequencer:
         self.rig.service()
         self._read()
         self._watch()
-        if self._stop is not None and self._stop.immediate:
+        if self._stop_now is not None:  # an immediate stop: no step advances
             return
         self._advance()
 

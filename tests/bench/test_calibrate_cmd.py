@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import Result
 from typer.testing import CliRunner
 
 from bench import rig as rigmod
@@ -272,20 +273,7 @@ def test_settle_then_fit(tmp_path: Path) -> None:
         fmt="%.9g",
     )
     marks.write_text("t_s,mass_kg\n" + "".join(f"{s.t_s:g},{s.mass_kg:g}\n" for s in steps))
-    res = runner.invoke(
-        app,
-        [
-            "calibrate",
-            "settle",
-            str(samples),
-            str(marks),
-            "--out",
-            str(points),
-            "--window-s",
-            "0.5",
-        ],
-        env={"COLUMNS": "200"},
-    )
+    res = _settle(samples, marks, points, "--window-s", "0.5")
     assert res.exit_code == 0, res.output
     assert "not settled" in res.stdout
     assert "[mV]" in res.stdout and "[s]" in res.stdout  # units printed, not taken as markup
@@ -490,22 +478,10 @@ def test_settle_never_writes_over_its_input_or_an_existing_file(tmp_path: Path) 
         assert res.exit_code == 2 and said in " ".join(res.stderr.split()), res.output
     taken = tmp_path / "points.csv"
     taken.write_text("earlier points")
-    res = runner.invoke(app, ["calibrate", "settle", str(samples), str(marks), "--out", str(taken)])
+    res = _settle(samples, marks, taken)
     assert res.exit_code == 2 and "exists already" in res.stderr, res.output
     assert taken.read_text() == "earlier points" and samples.read_text().startswith("t_s,")
-    res = runner.invoke(
-        app,
-        [
-            "calibrate",
-            "settle",
-            str(samples),
-            str(marks),
-            "--out",
-            str(tmp_path / "p.csv"),
-            "--window-s",
-            "0",
-        ],
-    )
+    res = _settle(samples, marks, tmp_path / "p.csv", "--window-s", "0")
     assert res.exit_code == 2 and "--window-s = 0: must be > 0" in res.stderr, res.output
 
 
@@ -519,3 +495,9 @@ def test_a_calibration_dated_in_the_future_is_a_bad_file(tmp_path: Path) -> None
     assert res.exit_code == 2 and "dated in the future" in res.stderr, res.output  # not 1
     res = runner.invoke(app, ["calibrate", "show", str(cal), "--json"])
     assert res.exit_code == 0 and json.loads(res.stdout)["file"] == str(cal)
+
+
+def _settle(samples: Path, marks: Path, out: Path, *extra: str) -> Result:
+    """`calibrate settle SAMPLES MARKS --out OUT [extra]` on a wide terminal."""
+    args = ["calibrate", "settle", str(samples), str(marks), "--out", str(out), *extra]
+    return runner.invoke(app, args, env={"COLUMNS": "200"})
