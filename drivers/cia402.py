@@ -360,7 +360,6 @@ class Cia402Motor(MotorSpeedController):
             # ... and after it the drive stays off: the host's next controlword (it comes
             # back after a stall) must not take it out of the quick stop again.
             self._sdo_write(QUICK_STOP_OPTION, 2)
-            self._heartbeat()
         self._sdo_write(MODES_OF_OPERATION, PROFILE_VELOCITY)
         mode = self._sdo_read(MODES_DISPLAY, signed=True)
         if mode != PROFILE_VELOCITY:
@@ -422,6 +421,12 @@ class Cia402Motor(MotorSpeedController):
         st = self.state
         if st == OPERATION_ENABLED:
             return
+        if self._hb_timeout_ms and self._hb_sent_ns is None:
+            # The drive watches the host from its first heartbeat on (CiA 301): sent now,
+            # when the motor is about to turn, not at connect(), so that the set-up before
+            # a run's first tick (a recorder, a viewer starting) cannot look like a lost
+            # host to a drive that has nothing to stop yet.
+            self._heartbeat()
         if st in (NOT_READY, SWITCH_ON_DISABLED, QUICK_STOP):
             self._step(CW_SHUTDOWN, READY)
             st = READY

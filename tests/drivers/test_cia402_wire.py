@@ -279,12 +279,16 @@ def test_connect_sets_the_drives_heartbeat_consumer_and_its_reaction() -> None:
     assert bytes((0x23, 0x16, 0x10, 0x01, 250, 0, HOST, 0)) in sdo
     assert bytes((0x2B, 0x07, 0x60, 0x00, 3, 0, 0, 0)) in sdo
     assert bytes((0x2B, 0x5A, 0x60, 0x00, 2, 0, 0, 0)) in sdo  # 0x605A = 2: stay off after
-    start = f.index((NMT, bytes((0x01, NODE))))
-    assert (HEARTBEAT, b"\x05") in f[:start]  # the first heartbeat before the start
+    assert (HEARTBEAT, b"\x05") not in f  # none before the motor is to turn
 
 
-def test_the_host_sends_its_heartbeat_from_service_every_quarter_timeout(link: Link) -> None:
-    link.frames()
+def test_the_host_sends_its_heartbeat_from_enable_on_every_quarter_timeout(link: Link) -> None:
+    link.ticks(500)  # connected, not enabled: the drive is not watching yet
+    assert link.frames(HEARTBEAT) == []
+    link.drv.enable()
+    f = link.frames()
+    first_cw = next(i for i, (cid, _) in enumerate(f) if cid == RPDO1)
+    assert f.index((HEARTBEAT, b"\x05")) < first_cw  # the heartbeat before the first command
     link.ticks(1000)  # 1 s of hardware time, 1 ms ticks
     beats = link.frames(HEARTBEAT)
     # Due 62.5 ms (a quarter of 250 ms) after the last, sent at the next tick: every 63 ms.
