@@ -59,7 +59,7 @@ def plot_summary(study: Study, rows: list[dict[str, str]], folder: Path) -> list
             if labels:
                 ax.set_xticks(range(len(labels)), labels)
             ax.set_xlabel(name)
-            ax.set_ylabel(metric)
+            ax.set_ylabel(_with_unit(metric))
             ax.grid(alpha=0.3)
         for ax in list(axes.flat)[n:]:
             ax.set_visible(False)
@@ -69,3 +69,14 @@ def plot_summary(study: Study, rows: list[dict[str, str]], folder: Path) -> list
         plt.close(fig)
         written.append(path)
     return written
+
+
+_UNITS = {"_nm": "Nm", "_s": "s", "_mps3": "m/s³", "_rpm": "rpm", "_pct": "%"}
+
+
+def _with_unit(metric: str) -> str:
+    """The metric's key with the unit its suffix names: torque_peak_nm [Nm]."""
+    for suffix, unit in _UNITS.items():
+        if metric.endswith(suffix):
+            return f"{metric} [{unit}]"
+    return metric

@@ -180,11 +180,16 @@ def read_samples_csv(path: Path | str) -> tuple[npt.NDArray[np.float64], npt.NDA
 def read_marks_csv(path: Path | str) -> list[Step]:
     """Read the operator's marks: ``t_s``, ``mass_kg`` or ``torque_nm``, optional ``series``."""
     path, rows = read_csv_rows(path, MARK_COLUMNS, ("t_s", ("mass_kg", "torque_nm")))
-    steps = []
+    steps: list[Step] = []
     for where, raw in rows:
         values = float_fields(raw, where, skip=("series",))
         if "t_s" not in values:
             raise PointsError(f"{where}, column t_s: empty")
+        if steps and values["t_s"] <= steps[-1].t_s:  # named here, where the file is known
+            raise PointsError(
+                f"{where}, column t_s: {values['t_s']:g} s is not after the mark before it "
+                f"({steps[-1].t_s:g} s); the marks' times must increase strictly"
+            )
         if ("mass_kg" in values) == ("torque_nm" in values):
             raise PointsError(f"{where}, columns mass_kg/torque_nm: give exactly one")
         steps.append(

@@ -402,3 +402,12 @@ def test_cli_sweep_help_shows_the_defaults() -> None:
     assert "Output folder [default: ./sweeps/<study name>/]." in res.output
     assert "[default: all local cores]" in res.output
     assert "3 the workers failed" in " ".join(res.output.split())
+
+
+def test_plot_axes_carry_the_metrics_unit() -> None:
+    from bench.sweep_plots import _with_unit
+
+    assert _with_unit("torque_peak_nm") == "torque_peak_nm [Nm]"
+    assert _with_unit("engaging_time_s") == "engaging_time_s [s]"
+    assert _with_unit("max_jerk_mps3") == "max_jerk_mps3 [m/s³]"
+    assert _with_unit("engaged") == "engaged"

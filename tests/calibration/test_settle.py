@@ -115,6 +115,7 @@ def test_samples_and_marks_files(tmp_path: Path) -> None:
         ("t_s,mass_kg\n,1\n", "column t_s: empty"),
         ("t_s,mass_kg,series\n0,1,up\n", "column series"),
         ("t_s\n0\n", "need a mass_kg or torque_nm column"),
+        ("t_s,mass_kg\n2,0\n1,1\n", r"m\.csv row 3, column t_s: 1 s is not after the mark"),
     ):
         m.write_text(text)
         with pytest.raises(PointsError, match=message):
