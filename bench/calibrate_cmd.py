@@ -20,6 +20,7 @@ from rich.table import Table
 
 from bench import rig as rigs
 from bench.cli import _fail, console
+from bench.term import output_problem
 from calibration import (
     DEFAULT_MAX_AGE_DAYS,
     CalibrationFile,
@@ -157,15 +158,9 @@ def fit_cmd(
     src = example_points_path() if example else points_csv
     assert src is not None
     target = None if no_write else (out or Path(f"{src.stem}.cal.json"))
-    if plot is not None and plot.suffix.lower() != ".png":
-        _fail(f"--plot {plot}: the extension must be .png")
     _check_out(target, force)
-    if plot is not None and not plot.resolve().parent.is_dir():
-        _fail(f"--plot {plot}: the folder {plot.resolve().parent} does not exist")
-    if plot is not None and plot.is_dir():
-        _fail(f"--plot {plot}: is a folder")
-    if plot is not None and plot.exists() and not force:
-        _fail(f"--plot {plot}: exists already; --force to replace it")
+    if plot is not None and (problem := output_problem("--plot", plot, (".png",), force=force)):
+        _fail(problem)
     created = _parse_date(date)
     defaults = _point_defaults(
         "--bar-length-m",
@@ -291,14 +286,10 @@ def settle_cmd(
     is the mean of its last window. Unsettled steps are listed with the reason and left
     out; with no settled step nothing is written (exit 2).
     """
-    if not out.resolve().parent.is_dir():
-        _fail(f"--out {out}: the folder {out.resolve().parent} does not exist")
     if out.resolve() in (samples_csv.resolve(), marks_csv.resolve()):
         _fail(f"--out {out}: is an input of this command; it would be overwritten")
-    if out.is_dir():
-        _fail(f"--out {out}: is a folder")
-    if out.exists() and not force:
-        _fail(f"--out {out}: exists already; --force to replace it")
+    if problem := output_problem("--out", out, force=force):
+        _fail(problem)
     for name, value in (("--window-s", window_s), ("--threshold-v", threshold_v)):
         if not (math.isfinite(value) and value > 0):
             _fail(f"{name} = {value:g}: must be > 0")
@@ -635,16 +626,8 @@ def _write_all(outputs: Sequence[tuple[Path, Callable[[Path], None]]]) -> None:
 
 
 def _check_out(target: Path | None, force: bool = False) -> None:
-    if target is None:
-        return
-    if target.suffix.lower() != ".json":
-        _fail(f"--out {target}: calibration files are JSON; the extension must be .json")
-    if not target.resolve().parent.is_dir():
-        _fail(f"--out {target}: the folder {target.resolve().parent} does not exist")
-    if target.is_dir():
-        _fail(f"--out {target}: is a folder")
-    if target.exists() and not force:
-        _fail(f"--out {target}: exists already (a calibration is never replaced silently); --force")
+    if target is not None and (problem := output_problem("--out", target, (".json",), force=force)):
+        _fail(problem)  # a calibration file is JSON, and never replaced unasked
 
 
 def _load(path: Path) -> CalibrationFile:

@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from bench.term import error_text
+from bench.term import error_text, output_problem
 from sim import ParameterError, Params, Result, Scenario, load_params, simulate
 from sim.params import override
 
@@ -195,21 +195,12 @@ def simulate_cmd(
     An engagement that fails (a unilateral sleeve slower than the dog gear, a speed
     difference too small to open the guide ring) is reported with its reason.
     """
-    if out is not None and out.suffix.lower() not in (".csv", ".npz"):
-        _fail(f"--out {out}: the extension must be .csv or .npz")
-    if plot is not None and plot.suffix.lower() != ".png":
-        _fail(f"--plot {plot}: the extension must be .png")
-    for opt, target in (("--out", out), ("--plot", plot)):
-        # Check before the run, so a typo does not cost the simulation and a failure
-        # leaves neither file.
-        if target is None:
-            continue
-        if not target.resolve().parent.is_dir():
-            _fail(f"{opt} {target}: the folder {target.resolve().parent} does not exist")
-        if target.is_dir():
-            _fail(f"{opt} {target}: is a folder")
-        if target.exists() and not force:
-            _fail(f"{opt} {target}: exists already; --force to replace it")
+    # Checked before the run, so a typo does not cost the simulation and a failure
+    # leaves neither file.
+    for opt, target, exts in (("--out", out, (".csv", ".npz")), ("--plot", plot, (".png",))):
+        problem = "" if target is None else output_problem(opt, target, exts, force=force)
+        if problem:
+            _fail(problem)
     if out is not None and plot is not None and out.resolve() == plot.resolve():
         _fail(f"--out and --plot name one file, {out}")
     try:

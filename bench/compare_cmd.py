@@ -22,7 +22,7 @@ from bench.compare import (
     load,
     parse_bounds,
 )
-from bench.term import error_text
+from bench.term import error_text, output_problem
 from sim import ParameterError, load_params
 
 
@@ -285,18 +285,9 @@ def _check_outputs(
         ("--write-params", write_params, ".toml"),
         ("--rerun", rerun, ".rrd"),
     ):
-        if path is None:
-            continue
-        if path.suffix.lower() != ext:
-            raise CompareError(f"{option} {path}: the extension must be {ext}")
-        if not path.resolve().parent.is_dir():
-            raise CompareError(
-                f"{option} {path}: the folder {path.resolve().parent} does not exist"
-            )
-        if path.is_dir():
-            raise CompareError(f"{option} {path}: is a folder")
-        if path.exists() and not force:
-            raise CompareError(f"{option} {path}: exists already; --force to replace it")
+        problem = "" if path is None else output_problem(option, path, (ext,), force=force)
+        if problem:
+            raise CompareError(problem)
     if plot is not None:
         if plot.exists() and not plot.is_dir():
             raise CompareError(f"--plot {plot}: is a file; --plot names a folder for the PNGs")

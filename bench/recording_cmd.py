@@ -22,7 +22,7 @@ from rich.markup import escape
 from rich.measure import Measurement
 from rich.table import Table
 
-from bench.term import error_text
+from bench.term import error_text, output_problem
 from recordings import Recording, RecordingError, read, recover
 from recordings.recover import default_output
 
@@ -271,12 +271,8 @@ def view_cmd(
 
     Without --save the .rrd goes beside the recording (RUN.rrd), made anew each time.
     """
-    if save is not None and save.suffix.lower() != ".rrd":
-        _fail(f"--save {save}: the extension must be .rrd")
-    if save is not None and not save.resolve().parent.is_dir():
-        _fail(f"--save {save}: the folder {save.resolve().parent} does not exist")
-    if save is not None and save.exists() and not force:
-        _fail(f"--save {save}: exists already; give --force to replace it")
+    if save is not None and (problem := output_problem("--save", save, (".rrd",), force=force)):
+        _fail(problem)
     _view(run, save)
 
 
