@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from bench.study import Study
+from sim.params import parameter_unit
 
 # Scatter plots of more points than this show nothing more and take long to draw.
 MAX_PLOTTED = 20000
@@ -38,6 +39,8 @@ def plot_summary(study: Study, rows: list[dict[str, str]], folder: Path) -> list
     written = []
     for metric in study.spec.outputs.metrics:
         y = np.array([_number(r[metric]) for r in rows])
+        if not np.isfinite(y).any():
+            continue  # never a number (max jerk or shifting time on the rig): nothing to draw
         n = len(factors)
         ncol = min(n, 3)
         nrow = math.ceil(n / ncol)
@@ -58,7 +61,7 @@ def plot_summary(study: Study, rows: list[dict[str, str]], folder: Path) -> list
                 ax.legend(fontsize=7)
             if labels:
                 ax.set_xticks(range(len(labels)), labels)
-            ax.set_xlabel(name)
+            ax.set_xlabel(_with_unit(name, parameter_unit(name)))
             ax.set_ylabel(_with_unit(metric))
             ax.grid(alpha=0.3)
         for ax in list(axes.flat)[n:]:
@@ -74,9 +77,8 @@ def plot_summary(study: Study, rows: list[dict[str, str]], folder: Path) -> list
 _UNITS = {"_nm": "Nm", "_s": "s", "_mps3": "m/s³", "_rpm": "rpm", "_pct": "%"}
 
 
-def _with_unit(metric: str) -> str:
-    """The metric's key with the unit its suffix names: torque_peak_nm [Nm]."""
-    for suffix, unit in _UNITS.items():
-        if metric.endswith(suffix):
-            return f"{metric} [{unit}]"
-    return metric
+def _with_unit(key: str, unit: str = "") -> str:
+    """The key with its unit, given or named by its suffix: torque_peak_nm [Nm]."""
+    if not unit:
+        unit = next((u for suffix, u in _UNITS.items() if key.endswith(suffix)), "")
+    return f"{key} [{unit}]" if unit else key

@@ -521,3 +521,20 @@ def _toml_value(value: Any) -> str:
 def dataclass_field_names() -> dict[str, set[str]]:
     """Every parameter section and its field names (for dotted names like rig.k_rg)."""
     return {name: {f.name for f in dataclasses.fields(cls)} for name, cls in SECTIONS.items()}
+
+
+def parameter_unit(path: str) -> str:
+    """The unit of a dotted parameter name such as synchronizer.k_rg or powertrain.j_m[0].
+
+    "" when the name is not a parameter or its unit is not stated (a ratio, a flag).
+    """
+    section, _, name = path.partition(".")
+    cls = SECTIONS.get(section)
+    if cls is None:
+        return ""
+    name = name.split("[", 1)[0]
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            unit = str(f.metadata.get("unit", ""))
+            return "" if unit == "-" else unit
+    return ""

@@ -64,7 +64,13 @@ class ShiftMetrics:
 
     @property
     def shift_time_s(self) -> float:
-        """Start of phase I to the end of phase V (nan if the shift did not finish)."""
+        """Start of phase I to the end of phase V.
+
+        nan if the shift did not finish, and for a rig engagement, which has no SHIFT
+        phases (the bench releases, sets the speed difference and fires the valve).
+        """
+        if not self.phases:
+            return float("nan")
         return self.end_s - self.start_s
 
     def to_dict(self) -> dict[str, Any]:

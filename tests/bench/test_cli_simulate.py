@@ -139,6 +139,9 @@ def test_simulate_rig_unilateral_reports_the_sensor_torque(tmp_path: Path) -> No
     assert data["engaged"] is True
     assert data["torque_channel"] == "t_sensor"
     assert data["max_jerk_mps3"] is None
+    # No vehicle SHIFT phases on the rig: no shifting time, and the sleeve comes from neutral.
+    assert data["shift_time_s"] is None and data["phases"] == {}
+    assert data["from_gear"] == 0 and data["to_gear"] == 1
     assert 30.0 < data["dspeed_rpm"] < 40.0
     assert png.stat().st_size > 10_000
     with np.load(npz) as saved:

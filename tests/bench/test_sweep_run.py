@@ -411,3 +411,46 @@ def test_plot_axes_carry_the_metrics_unit() -> None:
     assert _with_unit("engaging_time_s") == "engaging_time_s [s]"
     assert _with_unit("max_jerk_mps3") == "max_jerk_mps3 [m/s³]"
     assert _with_unit("engaged") == "engaged"
+
+
+def test_plots_label_the_factors_unit_and_skip_a_metric_that_is_never_a_number(
+    tmp_path: Path,
+) -> None:
+    from matplotlib import pyplot as plt
+
+    from bench import sweep_plots
+    from sim.params import parameter_unit
+
+    assert parameter_unit("synchronizer.k_rg") == "Nm/rad"
+    assert parameter_unit("powertrain.j_m") == "kg m2"
+    assert parameter_unit("scenario.motor_rpm") == "" and parameter_unit("no.such") == ""
+    study = parse(TINY, "tiny.toml")
+    rows = [
+        {
+            "control.dspeed_rpm": str(dv),
+            "synchronizer.k_rg": str(k),
+            "torque_peak_nm": str(10.0 + k / 1000),
+            "engaging_time_s": "",  # as on a rig: never a number
+            "engaged": "true",
+            "phases.IV.duration_s": "0.1",
+            "status": "ok",
+        }
+        for dv in (10.0, 20.0)
+        for k in (1500.0, 3500.0)
+    ]
+    labels: list[str] = []
+    real_savefig = plt.Figure.savefig
+
+    def savefig(fig: plt.Figure, *args: object, **kwargs: object) -> None:
+        labels.extend(ax.get_xlabel() for ax in fig.axes if ax.get_visible())
+        real_savefig(fig, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plt.Figure, "savefig", savefig)
+        written = sweep_plots.plot_summary(study, rows, tmp_path)
+    assert sorted(p.name for p in written) == [
+        "engaged.png",
+        "phases_IV_duration_s.png",
+        "torque_peak_nm.png",
+    ]
+    assert "synchronizer.k_rg [Nm/rad]" in labels and "control.dspeed_rpm [rpm]" in labels
