@@ -34,7 +34,14 @@ from canopen.emcy import EMCY_STRUCT
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from drivers.base import MotorSpeedController, MotorStatus, NowNs
-from drivers.errors import BusOff, DeviceRejected, DeviceTimeout, DriveFault, ProtocolError
+from drivers.errors import (
+    BusOff,
+    DeviceError,
+    DeviceRejected,
+    DeviceTimeout,
+    DriveFault,
+    ProtocolError,
+)
 
 # --- objects -------------------------------------------------------------------------
 
@@ -392,11 +399,21 @@ class Cia402Motor(MotorSpeedController):
         """Switch the drive off (shutdown) and release the bus."""
         if self._closed:
             return
+        node = self._node
         self._closed = True
         if self._net is not None:
             try:
                 self._send_rpdo(CW_SHUTDOWN)
             except BusOff:
+                pass
+        if node is not None and self._hb_timeout_ms and self._hb_sent_ns is not None:
+            # A host that leaves on purpose is not a lost one: switch the drive's heartbeat
+            # consumer off (0x1016:01 = 0), or it would time out after we go and log a
+            # heartbeat error (EMCY 0x8130) against a drive that is already off. Best
+            # effort: the drive is off either way, and its reaction on a timeout is safe.
+            try:
+                self._sdo_write(CONSUMER_HEARTBEAT, 0, sub=1, node=node)
+            except DeviceError:
                 pass
         if self._own_bus and self._bus is not None:
             self._bus.shutdown()
@@ -604,8 +621,10 @@ class Cia402Motor(MotorSpeedController):
             raw = node.sdo.upload(index, 0)
         return int.from_bytes(raw, "little", signed=signed)
 
-    def _sdo_write(self, index: int, value: int, *, sub: int = 0) -> None:
-        node = self._sdo_node()
+    def _sdo_write(
+        self, index: int, value: int, *, sub: int = 0, node: canopen.RemoteNode | None = None
+    ) -> None:
+        node = node or self._sdo_node()  # a node given: close() on its way out
         obj: Any = node.object_dictionary[index]
         if sub:
             obj = obj[sub]

@@ -326,6 +326,30 @@ def test_a_silent_host_gets_the_motor_quick_stopped_by_the_drive(link: Link) -> 
     assert not link.drv.read().enabled  # the host sees the drive off when it comes back
 
 
+def test_close_switches_the_consumer_off_so_a_clean_exit_is_no_lost_host(link: Link) -> None:
+    link.drv.enable()
+    link.drv.set_speed_rpm(300.0)
+    link.ticks(300)
+    link.drv.disable()
+    link.ticks(50)
+    link.frames()
+    link.drv.close()
+    f = link.frames()
+    sdo = [data for cid, data in f if cid == SDO_RX]
+    assert bytes((0x23, 0x16, 0x10, 0x01, 0, 0, 0, 0)) in sdo  # 0x1016:01 = 0: not watching
+    for _ in range(1000):  # 1 s after the host went: four consumer timeouts
+        link.hw.tick()
+    assert link.emu.heartbeat_losses == 0
+    assert link.frames(EMCY) == []
+
+
+def test_close_of_a_host_that_never_enabled_writes_nothing(link: Link) -> None:
+    link.ticks(100)
+    link.frames()
+    link.drv.close()
+    assert [cid for cid, _ in link.frames() if cid == SDO_RX] == []  # the drive never watched
+
+
 def test_heartbeat_off_configures_nothing() -> None:
     with _linked(heartbeat_timeout_s=0) as lk:
         lk.ticks(300)
