@@ -16,7 +16,7 @@ import sys
 import time
 import tomllib
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -223,10 +223,17 @@ _STOP_SIGNALS = {
 
 
 @contextmanager
-def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[None]:
+def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[Callable[[], None]]:
     """Ctrl-C once: finish the engagement and stop; twice: stop now. SIGTERM, SIGHUP,
-    SIGQUIT: stop now. Every one goes through the safe state."""
+    SIGQUIT: stop now. Every one goes through the safe state.
+
+    Yields run_over(): call it when the sequencer has returned. From then on the rig is
+    safe, and a signal only says that the recording is being finished (its end record and
+    summary), so that an impatient Ctrl-C cannot leave a completed run's file unfinished.
+    SIGKILL still ends it; `harpoon-bench recover` then finishes the file.
+    """
     presses = 0
+    over = False
 
     def tell(message: str) -> None:
         # A handler must not end the run itself: a message to a closed pipe (a dropped
@@ -237,8 +244,19 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
         except BaseException:
             pass
 
+    def closing() -> bool:
+        if over:
+            tell("the run is over and the rig is safe: finishing the recording first")
+        return over
+
+    def run_over() -> None:
+        nonlocal over
+        over = True
+
     def on_int(_sig: int, _frame: FrameType | None) -> None:
         nonlocal presses
+        if closing():
+            return
         presses += 1
         if seq.in_safe_state:
             seq.request_stop(
@@ -270,6 +288,8 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
             tell("Ctrl-C again: stopping now (the safe state still runs)")
 
     def on_term(sig: int, _frame: FrameType | None) -> None:
+        if closing():
+            return
         name = _STOP_SIGNALS.get(sig, f"signal {sig}")
         seq.request_stop(
             RunState.aborted,
@@ -285,7 +305,7 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
             continue  # ignored by whoever started us (nohup for SIGHUP): kept so
         old[sig] = signal.signal(sig, on_term)
     try:
-        yield
+        yield run_over
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
@@ -468,26 +488,27 @@ def run_sequence(
         # 5 ms (Python's default) costs the loop more than the recorder's work itself.
         switch = sys.getswitchinterval()
         sys.setswitchinterval(_SWITCH_INTERVAL_S)
-        try:
-            if install_signals:
-                with operator_signals(sq, notify):
-                    outcome = sq.run()
-            else:
-                outcome = sq.run()
-        finally:
-            sys.setswitchinterval(switch)
-        if recorder is not None:
+        signals = operator_signals(sq, notify) if install_signals else nullcontext(None)
+        with signals as run_over:
             try:
-                recorder.close(outcome.status)
-            except RecordingError as exc:
-                # The rig is safe by now; the file lost data (a full disk): the run ends in
-                # error, with the sequencer's reason and the recording's problem both said.
-                notify(f"error: {exc}")
-                st = outcome.status
-                why = (st.reason + "; " if st.reason else "") + f"recording failed: {exc}"
-                outcome.status = RunStatus(st.state, why, st.t_ns)
-                if outcome.exit_code in (EXIT_OK, EXIT_FAILED_CRITERIA):
-                    outcome.exit_code = EXIT_ERROR
+                outcome = sq.run()
+            finally:
+                sys.setswitchinterval(switch)
+            if run_over is not None:
+                run_over()  # the rig is safe: a signal now waits for the file to be closed
+            if recorder is not None:
+                try:
+                    recorder.close(outcome.status)
+                except RecordingError as exc:
+                    # The rig is safe by now; the file lost data (a full disk): the run ends
+                    # in error, with the sequencer's reason and the recording's problem both
+                    # said.
+                    notify(f"error: {exc}")
+                    st = outcome.status
+                    why = (st.reason + "; " if st.reason else "") + f"recording failed: {exc}"
+                    outcome.status = RunStatus(st.state, why, st.t_ns)
+                    if outcome.exit_code in (EXIT_OK, EXIT_FAILED_CRITERIA):
+                        outcome.exit_code = EXIT_ERROR
     except BaseException:
         if recorder is not None and recorder.status is None:
             # Failed outside the sequencer's run (which ends in its safe state whatever

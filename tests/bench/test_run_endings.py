@@ -137,6 +137,29 @@ def test_ctrl_c_twice_stops_at_once(tmp_path: Path) -> None:
     assert [e[:2] for e in _operator_events(res)] == [("ctrl-c twice", "aborted")]
 
 
+def test_signals_while_the_recording_is_finished_leave_a_completed_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The run is over and the rig safe; an impatient Ctrl-C (or a SIGTERM) now must not cut
+    # the file's end record and summary short: it would read as unfinished, not completed.
+    import recordings.writer
+
+    real_close = recordings.writer.Recorder.close
+
+    def close(self, status):  # type: ignore[no-untyped-def]
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return real_close(self, status)
+
+    monkeypatch.setattr(recordings.writer.Recorder, "close", close)
+    said: list[str] = []
+    res = _run(tmp_path, install_signals=True, notify=said.append)
+    _check_safe(res, RunState.completed, "", EXIT_OK)
+    assert _operator_events(res) == []
+    assert said.count("the run is over and the rig is safe: finishing the recording first") == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+
+
 def test_sigterm_stops_at_once(tmp_path: Path) -> None:
     res = _run(tmp_path, _at(1.5, lambda _s: os.kill(os.getpid(), signal.SIGTERM)),
                install_signals=True)  # fmt: skip
