@@ -296,7 +296,15 @@ def _view(rec: Recording | Path, save: Path | None) -> None:
             f"{target} written ({sum(rows.values())} rows in {len(rows)} entities{partial})"
         )
         if save is None:
-            rerun_export.spawn_viewer(target)
+            if no_view := rerun_export.display_problem():
+                # The .rrd is the product; a viewer that would exit at once is not started.
+                console.print(
+                    f"[yellow]not opening the Rerun viewer: {no_view}; open {target} where "
+                    "there is one (rerun FILE.rrd), or use --save to say where it goes[/]",
+                    soft_wrap=True,
+                )
+            else:
+                rerun_export.spawn_viewer(target)
     except RecordingError as exc:
         _fail(str(exc))
     except OSError as exc:

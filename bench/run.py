@@ -355,6 +355,17 @@ def run_sequence(
     view: bool | str | Path = False,
 ) -> RunResult:
     """Run a sequence on a rig; every ending goes through the sequencer's safe state."""
+    if view is True:
+        from recordings.rerun_export import display_problem
+
+        if no_view := display_problem():
+            # Refused before anything moves or is written, not after a 10 s wait for a
+            # viewer that exits at once and a stream with nobody to send to.
+            raise RunInputError(
+                f"--view: {no_view}. Run without --view; the recording can be shown "
+                "later with `harpoon-bench view RUN.mcap` where there is a display, or "
+                "written as an .rrd here with `harpoon-bench view RUN.mcap --save RUN.rrd`"
+            )
     try:
         seq = load(sequence)
     except SequenceFileError as exc:
@@ -519,11 +530,13 @@ def run_sequence(
                 pass  # the first failure is the one to report
         raise
     finally:
-        if rows_csv is not None:
-            rows_csv.close()
-        if live is not None:
-            live.close()
-        the_rig.close()
+        try:
+            if rows_csv is not None:
+                rows_csv.close()
+            if live is not None and (lost := live.close()) is not None:
+                notify(f"warning: live view: the viewer did not take the last data ({lost})")
+        finally:
+            the_rig.close()  # whatever the CSV or the viewer did: the devices let go
     return RunResult(outcome, path, rows_csv.path if rows_csv else None, conditions, seq)
 
 

@@ -5,6 +5,7 @@ rerun-sdk is an optional extra; it is imported only here, only when needed.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from collections.abc import Iterable
@@ -45,6 +46,20 @@ def require_rerun() -> ModuleType:
             f"Rerun is not installed; the viewer is an optional extra: {INSTALL_HINT}"
         ) from None
     return rerun
+
+
+def display_problem() -> str:
+    """Why a Rerun viewer cannot open a window here, or "" when it can (as far as we know).
+
+    On Linux the viewer needs an X11 or Wayland display; without one it exits at once, and
+    a stream spawned for it waits on a port nobody opens.
+    """
+    if not sys.platform.startswith("linux"):
+        return ""
+    env = os.environ
+    if env.get("DISPLAY") or env.get("WAYLAND_DISPLAY") or env.get("WAYLAND_SOCKET"):
+        return ""
+    return "no display here (DISPLAY and WAYLAND_DISPLAY are unset): a viewer cannot open"
 
 
 def entity_path(block: SignalBlock) -> str:

@@ -23,6 +23,8 @@ from recordings.rerun_export import (
 )
 from recordings.types import Event, EventKind, ResultRow, Sample, SignalBlock
 
+FLUSH_TIMEOUT_S = 2.0  # for the live stream's last data when the run is over
+
 _LEVEL = {EventKind.warning: "WARN", EventKind.alarm: "WARN", EventKind.trip: "ERROR",
           EventKind.fault: "ERROR"}  # fmt: skip
 
@@ -69,9 +71,20 @@ class LiveView:
                 if math.isfinite(v):
                     rec.log(f"/results/values/{k}", rr.Scalars(v))
 
-    def close(self) -> None:
-        """Flush and let go of the viewer."""
+    def close(self) -> Exception | None:
+        """Flush (for at most FLUSH_TIMEOUT_S) and let go of the viewer; never raises.
+
+        Returns what went wrong, if anything: a viewer that died or never came up leaves
+        the stream with nobody to send to, and an unbounded flush would wait forever after
+        a run whose rig is already safe and whose recording is already closed.
+        """
+        problem: Exception | None = None
         try:
-            self._rec.flush()
-        finally:
-            self._rec.disconnect()
+            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except Exception as exc:  # rerun raises RuntimeError on the timeout
+            problem = exc
+        try:
+            self._rec.disconnect()  # rerun gives a dead connection a few seconds more
+        except Exception as exc:
+            problem = problem or exc
+        return problem

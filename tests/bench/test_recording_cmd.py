@@ -403,3 +403,70 @@ def test_export_parquet_has_the_readers_columns(run: Path, tmp_path: Path) -> No
             "reason": r.reason,
         }
     ]
+
+
+@pytest.mark.parametrize("display", [None, ":0"])
+def test_view_opens_a_viewer_only_where_there_is_a_display(
+    run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, display: str | None
+) -> None:
+    pytest.importorskip("rerun")
+    from recordings import rerun_export
+
+    src = tmp_path / "run.mcap"
+    src.write_bytes(run.read_bytes())
+    spawned: list[Path] = []
+    monkeypatch.setattr(rerun_export, "spawn_viewer", spawned.append)
+    monkeypatch.setattr(rerun_export.sys, "platform", "linux")
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(name, raising=False)
+    if display is not None:
+        monkeypatch.setenv("DISPLAY", display)
+    res = runner.invoke(app, ["view", str(src)])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "run.rrd").stat().st_size > 0  # written either way
+    if display is None:  # headless: no viewer that would exit at once, and a way on
+        assert spawned == []
+        said = " ".join(res.stderr.split())
+        assert "not opening the Rerun viewer: no display here" in said and "--save" in said
+    else:
+        assert spawned == [tmp_path / "run.rrd"]
+
+
+def test_run_view_without_a_display_is_refused_before_anything_moves(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("rerun")
+    from recordings import rerun_export
+
+    monkeypatch.setattr(rerun_export.sys, "platform", "linux")
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["run", "--view"])
+    assert res.exit_code == 2, res.output
+    said = " ".join(res.stderr.split())
+    assert "--view: no display here" in said and "view RUN.mcap --save RUN.rrd" in said
+    assert list(tmp_path.iterdir()) == []  # no recording, no runs folder
+
+
+def test_live_view_close_is_bounded_and_never_raises() -> None:
+    # A viewer that died (or never came up) leaves the stream nobody to send to: rerun's
+    # flush would wait for ever without a timeout, after a run whose rig is safe.
+    from recordings import rerun_live
+
+    calls: list[tuple[str, float | None]] = []
+
+    class DeadViewer:
+        def flush(self, *, timeout_sec: float = 1e38) -> None:
+            calls.append(("flush", timeout_sec))
+            raise RuntimeError("gRPC has been unable to connect for 8s")
+
+        def disconnect(self) -> None:
+            calls.append(("disconnect", None))
+
+    view = rerun_live.LiveView.__new__(rerun_live.LiveView)
+    view._rec = DeadViewer()
+    problem = view.close()
+    assert isinstance(problem, RuntimeError) and "unable to connect" in str(problem)
+    assert calls == [("flush", rerun_live.FLUSH_TIMEOUT_S), ("disconnect", None)]
+    assert 0 < rerun_live.FLUSH_TIMEOUT_S <= 5
