@@ -13,10 +13,11 @@ import csv
 import json
 import signal
 import sys
+import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -222,15 +223,19 @@ _STOP_SIGNALS = {
 }
 
 
+RUN_OVER_MESSAGE = "the run is over and the rig is safe: finishing the recording first"
+
+
 @contextmanager
 def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[Callable[[], None]]:
     """Ctrl-C once: finish the engagement and stop; twice: stop now. SIGTERM, SIGHUP,
     SIGQUIT: stop now. Every one goes through the safe state.
 
     Yields run_over(): call it when the sequencer has returned. From then on the rig is
-    safe, and a signal only says that the recording is being finished (its end record and
-    summary), so that an impatient Ctrl-C cannot leave a completed run's file unfinished.
-    SIGKILL still ends it; `harpoon-bench recover` then finishes the file.
+    safe, and a signal only says that the run is being finished (the recording's end record
+    and summary, the result CSV, the devices closed), so that an impatient Ctrl-C cannot
+    leave a completed run's file unfinished. SIGKILL still ends it; `harpoon-bench recover`
+    then finishes the file.
     """
     presses = 0
     over = False
@@ -246,7 +251,7 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
 
     def closing() -> bool:
         if over:
-            tell("the run is over and the rig is safe: finishing the recording first")
+            tell(RUN_OVER_MESSAGE)
         return over
 
     def run_over() -> None:
@@ -306,6 +311,37 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
         old[sig] = signal.signal(sig, on_term)
     try:
         yield run_over
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+@contextmanager
+def signals_held(console: Any) -> Iterator[None]:
+    """After a run: Ctrl-C and the stop signals only say that it is over, while the CLI
+    prints the summary and exits.
+
+    The run has ended, the rig is safe, the files are closed and the exit code is decided;
+    a signal now (a second Ctrl-C a moment late) would only turn that code into 130 or a
+    traceback. Main thread only; SIGKILL still ends the process.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def noted(_sig: int, _frame: FrameType | None) -> None:
+        try:
+            console.print("[yellow]the run is over and the rig is safe: exiting[/]")
+        except BaseException:
+            pass
+
+    old = {
+        sig: signal.signal(sig, noted)
+        for sig in (signal.SIGINT, *_STOP_SIGNALS)
+        if signal.getsignal(sig) is not signal.SIG_IGN
+    }
+    try:
+        yield
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
@@ -422,6 +458,7 @@ def run_sequence(
     recorder: Recorder | None = None
     rows_csv: _CsvRows | None = None
     live = None
+    handlers = ExitStack()
     try:
         if view:
             from recordings.rerun_live import LiveView
@@ -499,27 +536,27 @@ def run_sequence(
         # 5 ms (Python's default) costs the loop more than the recorder's work itself.
         switch = sys.getswitchinterval()
         sys.setswitchinterval(_SWITCH_INTERVAL_S)
-        signals = operator_signals(sq, notify) if install_signals else nullcontext(None)
-        with signals as run_over:
+        # The operator's handlers stay until the files and devices are closed (the
+        # finally below), so that no signal after the safe state can cut that short.
+        run_over = handlers.enter_context(operator_signals(sq, notify)) if install_signals else None
+        try:
+            outcome = sq.run()
+        finally:
+            sys.setswitchinterval(switch)
+        if run_over is not None:
+            run_over()  # the rig is safe: a signal now waits for the files to be closed
+        if recorder is not None:
             try:
-                outcome = sq.run()
-            finally:
-                sys.setswitchinterval(switch)
-            if run_over is not None:
-                run_over()  # the rig is safe: a signal now waits for the file to be closed
-            if recorder is not None:
-                try:
-                    recorder.close(outcome.status)
-                except RecordingError as exc:
-                    # The rig is safe by now; the file lost data (a full disk): the run ends
-                    # in error, with the sequencer's reason and the recording's problem both
-                    # said.
-                    notify(f"error: {exc}")
-                    st = outcome.status
-                    why = (st.reason + "; " if st.reason else "") + f"recording failed: {exc}"
-                    outcome.status = RunStatus(st.state, why, st.t_ns)
-                    if outcome.exit_code in (EXIT_OK, EXIT_FAILED_CRITERIA):
-                        outcome.exit_code = EXIT_ERROR
+                recorder.close(outcome.status)
+            except RecordingError as exc:
+                # The rig is safe by now; the file lost data (a full disk): the run ends in
+                # error, with the sequencer's reason and the recording's problem both said.
+                notify(f"error: {exc}")
+                st = outcome.status
+                why = (st.reason + "; " if st.reason else "") + f"recording failed: {exc}"
+                outcome.status = RunStatus(st.state, why, st.t_ns)
+                if outcome.exit_code in (EXIT_OK, EXIT_FAILED_CRITERIA):
+                    outcome.exit_code = EXIT_ERROR
     except BaseException:
         if recorder is not None and recorder.status is None:
             # Failed outside the sequencer's run (which ends in its safe state whatever
@@ -530,13 +567,14 @@ def run_sequence(
                 pass  # the first failure is the one to report
         raise
     finally:
-        try:
-            if rows_csv is not None:
-                rows_csv.close()
-            if live is not None and (lost := live.close()) is not None:
-                notify(f"warning: live view: the viewer did not take the last data ({lost})")
-        finally:
-            the_rig.close()  # whatever the CSV or the viewer did: the devices let go
+        with handlers:  # the operator's handlers, if any, go when all is closed
+            try:
+                if rows_csv is not None:
+                    rows_csv.close()
+                if live is not None and (lost := live.close()) is not None:
+                    notify(f"warning: live view: the viewer did not take the last data ({lost})")
+            finally:
+                the_rig.close()  # whatever the CSV or the viewer did: the devices let go
     return RunResult(outcome, path, rows_csv.path if rows_csv else None, conditions, seq)
 
 

@@ -14,7 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from bench import rig as rigs
-from bench.run import RunInputError, RunResult, run_sequence
+from bench.run import RunInputError, RunResult, run_sequence, signals_held
 from bench.sequence import SHIPPED as SHIPPED_SEQUENCES
 from bench.sequencer import (
     EXIT_ABORTED,
@@ -197,8 +197,9 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_BAD_INPUT) from None
         finally:
             live.stop()
-        _summary(out_console, console, table, result, dry_run, realtime)
-        raise typer.Exit(result.outcome.exit_code)
+        with signals_held(console):  # the exit code is decided: nothing may change it
+            _summary(out_console, console, table, result, dry_run, realtime)
+            raise typer.Exit(result.outcome.exit_code)
 
 
 def _dry_run_problem(rig: str, out: Path | None, view: bool) -> str:

@@ -160,6 +160,48 @@ def test_signals_while_the_recording_is_finished_leave_a_completed_file(
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
 
 
+def test_signals_while_the_devices_are_closed_leave_the_run_as_it_ended(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real_close = bench.rig.Rig.close
+
+    def close(self):  # type: ignore[no-untyped-def]
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_close(self)
+
+    monkeypatch.setattr(bench.rig.Rig, "close", close)
+    said: list[str] = []
+    res = _run(tmp_path, install_signals=True, notify=said.append)
+    _check_safe(res, RunState.completed, "", EXIT_OK)
+    assert said.count("the run is over and the rig is safe: finishing the recording first") == 1
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back after
+
+
+def test_cli_a_late_ctrl_c_does_not_change_the_exit_code(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The second press of an impatient operator, landing while the summary prints: the
+    # run's exit code (here 0) stands, not 130 from a KeyboardInterrupt.
+    from typer.testing import CliRunner
+
+    import bench.run_cmd
+    from bench.cli import app
+
+    real_summary = bench.run_cmd._summary
+
+    def summary(*args):  # type: ignore[no-untyped-def]
+        os.kill(os.getpid(), signal.SIGINT)
+        return real_summary(*args)
+
+    monkeypatch.setattr(bench.run_cmd, "_summary", summary)
+    seq = tmp_path / "seq.toml"
+    seq.write_text(SHORT, encoding="utf-8")
+    res = CliRunner().invoke(app, ["run", str(seq), "--out", str(tmp_path / "run.mcap")])
+    assert res.exit_code == EXIT_OK, res.output
+    assert "the run is over and the rig is safe: exiting" in " ".join(res.output.split())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_sigterm_stops_at_once(tmp_path: Path) -> None:
     res = _run(tmp_path, _at(1.5, lambda _s: os.kill(os.getpid(), signal.SIGTERM)),
                install_signals=True)  # fmt: skip
