@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -56,10 +57,11 @@ def _f(v: float, fmt: str, unit: str) -> str:
     return "-" if not math.isfinite(v) else f"{v:{fmt}} {unit}"
 
 
-def _add(table: Table, row: ResultRow) -> None:
+def _cells(row: ResultRow) -> list[str]:
+    """A result row as the table's cells (rich markup)."""
     v = row.values
     verdict = "[green]pass[/]" if row.passed else f"[red]FAIL[/] {escape(row.reason)}"
-    table.add_row(
+    return [
         f"{int(v['condition'])}",
         _f(v["motor_rpm"], ".0f", "rpm"),
         _f(v["dspeed_rpm"], "+.1f", "rpm"),
@@ -68,6 +70,21 @@ def _add(table: Table, row: ResultRow) -> None:
         _f(v["engaging_time_s"] * 1e3, ".0f", "ms"),
         _f(v["valve_response_s"] * 1e3, ".0f", "ms"),
         verdict,
+    ]
+
+
+def _add(table: Table, row: ResultRow) -> None:
+    table.add_row(*_cells(row))
+
+
+def _line(row: ResultRow, done: int, total: int, wall_s: float) -> str:
+    """A result row as one log line, with the progress and the ETA (not on a terminal)."""
+    c = _cells(row)
+    eta = wall_s / done * (total - done) if done else math.nan
+    when = f", about {eta:.0f} s to go" if math.isfinite(eta) and done < total else ""
+    return (
+        f"engagement #{c[0]} ({done} of {total}{when}): motor {c[1]}, dspeed set {c[2]}, "
+        f"at fire {c[3]}, torque peak {c[4]}, engaging time {c[5]}, valve {c[6]}: {c[7]}"
     )
 
 
@@ -156,13 +173,26 @@ def register(app: typer.Typer) -> None:
         task = progress.add_task("run", total=None, bench=0.0)
         live = Live(Group(table, progress), console=console, refresh_per_second=8, transient=True)
 
+        # Not a terminal (a log file, a pipe): no live table, which would show only at
+        # the end, but one line per row as it comes, so a log shows how far a run got.
+        interactive = console.is_terminal
+        t_start = [0.0]  # wall time when the run started
+
         def on_start(_seq: Sequencer, conds: list[object]) -> None:
             progress.update(task, total=len(conds))
-            live.start()
+            t_start[0] = time.monotonic()
+            if interactive:
+                live.start()
+            else:
+                console.print(f"{len(conds)} conditions", soft_wrap=True)
 
         def on_row(row: ResultRow) -> None:
             _add(table, row)
             progress.advance(task)
+            if not interactive:
+                done, total = len(table.rows), int(progress.tasks[0].total or 0)
+                wall = time.monotonic() - t_start[0]
+                console.print(_line(row, done, total, wall), soft_wrap=True)
 
         def on_tick(seq: Sequencer) -> None:
             if seq.clock.now_ns() % 100_000_000 == 0:

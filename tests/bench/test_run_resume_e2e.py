@@ -134,6 +134,11 @@ def test_cli_run_prints_the_table_and_where_it_wrote(tmp_path: Path) -> None:
     assert f"recording: {out}" in res.stdout
     assert "safe state: entered" in res.stdout
     assert out.exists() and out.with_suffix(".csv").exists()
+    # Not a terminal (as in a log file): each row is a line on stderr as it comes, in order.
+    lines = [x for x in res.stderr.splitlines() if x.startswith("engagement #")]
+    assert [x.split(" (")[0] for x in lines] == [f"engagement #{i}" for i in range(5)]
+    assert "(1 of 5, about " in lines[0] and "(5 of 5)" in lines[4]
+    assert all(x.endswith(": pass") and "torque peak" in x for x in lines)
 
 
 def test_cli_run_dry_run_checks_limits_and_estimates_the_duration(tmp_path: Path) -> None:
