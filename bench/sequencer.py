@@ -411,7 +411,23 @@ class Sequencer:
                 (status.reason + "; " if status.reason else "") + "; ".join(self.safe.problems),
                 status.t_ns,
             )
+        misses = self.clock.deadline_misses
+        paced = getattr(self.clock, "pace", True)  # a wall clock always is
+        timing = (
+            f"{misses} deadline misses" if paced else "unpaced (as fast as the plant goes)"
+        ) + (
+            f"; bench {(self.t_ns - t_start) / NS:.3f} s in {time.monotonic() - wall0:.3f} s "
+            f"wall; longest loop stall {self.longest_stall_s:.3f} s"
+        )
         try:
+            # How the loop kept time, for a later look at a --realtime or hardware run.
+            self._event(
+                EventKind.info,
+                "loop timing",
+                "paced" if paced else "unpaced",
+                float(misses),
+                detail=timing,
+            )
             self._event(EventKind.info, "end", status.state.value, detail=status.reason)
         except Exception as exc:  # the listener's own failure is the caller's to report
             self.safe.problems.append(f"recording the end failed: {exc}")

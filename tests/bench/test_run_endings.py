@@ -98,8 +98,22 @@ def test_done(tmp_path: Path) -> None:
     res = _run(tmp_path)
     _check_safe(res, RunState.completed, "", EXIT_OK)
     assert _operator_events(res) == []
+    rec = read(res.recording)  # type: ignore[arg-type]
+    assert [e.name for e in rec.events[-2:]] == ["loop timing", "end"]
+    timing = rec.events[-2]
+    assert timing.value == "unpaced" and "longest loop stall" in timing.detail
     assert [int(r.values["condition"]) for r in res.outcome.rows] == [0, 1]
     assert all(r.passed for r in res.outcome.rows)
+
+
+def test_a_realtime_run_records_its_deadline_misses(tmp_path: Path) -> None:
+    one = SHORT.replace("dspeed_rpm = [30.0, 40.0]", "dspeed_rpm = [30.0]")
+    res = _run(tmp_path, text=one, realtime=True)
+    _check_safe(res, RunState.completed, "", EXIT_OK)
+    timing = [e for e in read(res.recording).events if e.name == "loop timing"]  # type: ignore[arg-type]
+    assert len(timing) == 1 and timing[0].value == "paced"
+    assert timing[0].number == res.outcome.deadline_misses
+    assert timing[0].detail.startswith(f"{res.outcome.deadline_misses} deadline misses; bench ")
 
 
 def test_limit_trip(tmp_path: Path) -> None:

@@ -70,7 +70,11 @@ def test_the_emulated_rig_runs_the_same_whatever_the_threads_timing(tmp_path: Pa
         recs.append(read(tmp_path / f"{name}.mcap"))
     a, b = recs
     assert [r.values for r in a.results] == [r.values for r in b.results]
-    assert a.events == b.events
+    # Every event alike, but the loop-timing one, which says how long the wall clock took.
+    assert [e for e in a.events if e.name != "loop timing"] == [
+        e for e in b.events if e.name != "loop timing"
+    ]
+    assert sum(e.name == "loop timing" for e in a.events) == 1
     for group in ("signals", "plant"):
         ga, gb = getattr(a, group), getattr(b, group)
         assert set(ga) == set(gb)
