@@ -309,20 +309,36 @@ def _software_version() -> str:
         return "unknown"
 
 
-def _git_revision() -> str:
-    """Return the checkout's revision (``+dirty`` if modified), or "" outside a checkout."""
-    root = Path(__file__).resolve().parent.parent
+def _git_revision(root: Path | None = None, built: Path | None = None) -> str:
+    """The software's git revision (``+dirty`` if modified), or "" when it is not known.
+
+    Run from a checkout (an editable install, the tests): the checkout's own revision, but
+    only when the package's folder is the top of that work tree, so that an installed copy
+    in a virtual environment inside some repository never reports that repository's.
+    Installed with `pip install .`: the revision setup.py wrote into the package at build
+    time (recordings/_revision.txt).
+    """
+    root = (root or Path(__file__).resolve().parent.parent).resolve()
+    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
     try:
-        out = subprocess.run(
-            ["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=12"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            env={**os.environ, "GIT_OPTIONAL_LOCKS": "0"},
-        )
+        top = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--show-toplevel"],
+            capture_output=True, text=True, timeout=5, env=env,
+        )  # fmt: skip
+        if top.returncode == 0 and Path(top.stdout.strip()).resolve() == root:
+            out = subprocess.run(
+                ["git", "-C", str(root), "describe", "--always", "--dirty", "--abbrev=12"],
+                capture_output=True, text=True, timeout=5, env=env,
+            )  # fmt: skip
+            if out.returncode == 0:
+                return out.stdout.strip()
     except (OSError, subprocess.SubprocessError):
+        pass
+    built = built or Path(__file__).resolve().parent / "_revision.txt"
+    try:
+        return built.read_text(encoding="utf-8").strip()
+    except OSError:
         return ""
-    return out.stdout.strip() if out.returncode == 0 else ""
 
 
 def dumps_params(params: Any) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 from collections.abc import Iterator
@@ -231,3 +232,40 @@ def test_the_blueprint_stacks_speeds_torques_travel_states_and_results_on_one_ti
     assert under("/voltages") == {"/voltages/torque_v"}  # volts, not with the torques
     # every entity with data is in some view
     assert all(any(e == o or e.startswith(o + "/") for o in views) for e in entities)
+
+
+def test_git_revision_is_the_checkouts_own_or_the_one_built_in(tmp_path: Path) -> None:
+    import shutil
+    import subprocess
+
+    from recordings.types import _git_revision
+
+    if shutil.which("git") is None:
+        pytest.skip("no git on this machine")
+
+    def git(*args: str, cwd: Path) -> str:
+        return subprocess.run(
+            ["git", *args], cwd=cwd, check=True, capture_output=True, text=True,
+            env={"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
+                 "GIT_COMMITTER_EMAIL": "t@t", "HOME": str(tmp_path), "PATH": os.environ["PATH"]},
+        ).stdout.strip()  # fmt: skip
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    git("init", "-q", cwd=repo)
+    (repo / "f").write_text("x")
+    git("add", "f", cwd=repo)
+    git("commit", "-q", "-m", "one", cwd=repo)
+    head = git("rev-parse", "--short=12", "HEAD", cwd=repo)
+    built = tmp_path / "_revision.txt"
+    # The package's folder is the top of a work tree: that tree's revision.
+    assert _git_revision(repo, built) == head
+    (repo / "f").write_text("changed")
+    assert _git_revision(repo, built) == head + "-dirty"
+    # An installed copy inside some other repository (a venv in a checkout): never that
+    # repository's revision, but the one written in at build time, or "" without it.
+    site = repo / ".venv" / "site-packages"
+    site.mkdir(parents=True)
+    assert _git_revision(site, built) == ""
+    built.write_text("0123456789ab\n", encoding="utf-8")
+    assert _git_revision(site, built) == "0123456789ab"
