@@ -14,13 +14,12 @@ from typing import Annotated, Any
 import numpy as np
 import numpy.typing as npt
 import typer
-from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
 from bench import rig as rigs
 from bench.cli import _fail, console
-from bench.term import output_problem
+from bench.term import ResultConsole, output_problem
 from calibration import (
     DEFAULT_MAX_AGE_DAYS,
     CalibrationFile,
@@ -226,7 +225,7 @@ def show_cmd(
             )
         )
     else:
-        out = Console()
+        out = ResultConsole()
         out.print(_header_table(cal, cal_file))
         out.print(_summary_table(cal.summary, cal.order, cal.points))
         v = [p.voltage_v for p in cal.points]
@@ -300,7 +299,7 @@ def settle_cmd(
     except PointsError as exc:
         _fail(str(exc))
         return
-    Console().print(_steps_table(steps, res, window_s, threshold_v))
+    ResultConsole().print(_steps_table(steps, res, window_s, threshold_v))
     if not res.points:
         _fail(f"{samples_csv}: no step settled; nothing written")
     try:
@@ -549,7 +548,7 @@ def live_cmd(
     finally:
         the_rig.close()
     if not as_json:
-        Console().print(_steps_table(steps, res, window_s, threshold_v))
+        ResultConsole().print(_steps_table(steps, res, window_s, threshold_v))
     points = list(res.points)
     source = f"calibrate live on {the_rig.source} ({len(points)} of {len(steps)} steps settled)"
     try:
@@ -768,7 +767,7 @@ def _summary_table(s: dict[str, Any], order: int, points: Sequence[CalPoint]) ->
 def _print_fit(
     cal: CalibrationFile, fit: FitResult, points: list[CalPoint], target: Path | None
 ) -> None:
-    out = Console()
+    out = ResultConsole()
     out.print(_header_table(cal, target))
     out.print(_summary_table(cal.summary, fit.order, points))
     labels = []

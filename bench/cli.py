@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from bench.term import error_text, output_problem
+from bench.term import ResultConsole, error_text, output_problem
 from sim import ParameterError, Params, Result, Scenario, load_params, simulate
 from sim.params import override
 
@@ -339,7 +339,7 @@ def _fmt(v: float | None, unit: str, scale: float = 1.0, digits: int = 2) -> str
 
 
 def _print_summary(result: Result) -> None:
-    out = Console()
+    out = ResultConsole()
     for s in result.shifts:
         rig = s.torque_channel == "t_sensor"
         title = "rig engagement" if rig else f"shift {s.from_gear} -> {s.to_gear}"

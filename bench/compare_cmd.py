@@ -22,7 +22,7 @@ from bench.compare import (
     load,
     parse_bounds,
 )
-from bench.term import error_text, output_problem
+from bench.term import ResultConsole, error_text, output_problem
 from sim import ParameterError, load_params
 
 
@@ -163,7 +163,7 @@ def register(app: typer.Typer) -> None:
         every engagement passes, 1 when one does not, 2 for bad input.
         """
         err = Console(stderr=True)
-        out = Console()
+        out = ResultConsole()
         tol = Tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
         try:
             _check_tolerances(peak_tol, time_tol, nrmse_tol, max_lag)
@@ -214,7 +214,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(data, indent=2))
         else:
             if fitted is not None:
-                out.print(_table(fitted.before, "before the fit"))
+                out.print_whole(_table(fitted.before, "before the fit"))
                 ft = Table(title="fitted parameters (95 % intervals from the Jacobian)")
                 for col in ("parameter", "start", "estimate", "95 % interval", "bounds"):
                     ft.add_column(col, justify="right" if col != "parameter" else "left")
@@ -225,13 +225,13 @@ def register(app: typer.Typer) -> None:
                     ft.add_row(
                         n, f"{s0:.5g}", f"{e:.5g}", f"± {c:.3g}", f"[{b[0]:.5g}, {b[1]:.5g}]"
                     )
-                out.print(ft)
+                out.print_whole(ft)
                 out.print(
                     f"cost {fitted.cost_start:.4g} -> {fitted.cost_end:.4g} in "
                     f"{fitted.evaluations} model evaluations"
                 )
             title = "after the fit" if fitted else f"{recording} against the {result.reference}"
-            out.print(_table(result, title))
+            out.print_whole(_table(result, title))
             o = result.overall()
             out.print(
                 f"{o['passed']} of {o['engagements']} engagements within tolerance; mean |peak "

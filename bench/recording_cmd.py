@@ -9,6 +9,7 @@ has written a finished copy.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 from enum import StrEnum
@@ -19,10 +20,9 @@ import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.measure import Measurement
 from rich.table import Table
 
-from bench.term import error_text, output_problem
+from bench.term import ResultConsole, error_text, output_problem
 from recordings import Recording, RecordingError, read, recover
 from recordings.recover import default_output
 
@@ -87,7 +87,7 @@ def info_cmd(
         typer.echo(json.dumps(rec.summary(), indent=2))
         _exit_if_partial(rec)
         return
-    out = Console()
+    out = ResultConsole()
     out.print(_status_line(rec), highlight=False)
     meta = Table(title="provenance", show_header=False)
     for k, v in rec.metadata.to_json().items():
@@ -208,7 +208,7 @@ def _print_redetect(rec: Recording, *, as_json: bool = False) -> None:
             _num_unit(r.recorded_time_s * 1e3, ".0f", "ms"),
             _num_unit(d.engaging_time_s * 1e3, ".0f", "ms"),
         )
-    out = Console()
+    out = ResultConsole()
     out.print(t)
     if unmatched:
         out.print(
@@ -224,7 +224,7 @@ def _num_unit(v: float, fmt: str, unit: str) -> str:
 
 
 def _print_replay(rec: Recording) -> None:
-    out = Console()
+    out = ResultConsole()
     m = rec.metadata
     out.print(_status_line(rec), highlight=False)
     cond = [("backend", m.backend), ("seed", m.seed), ("rig", m.rig_file)]
@@ -247,10 +247,7 @@ def _print_replay(rec: Recording) -> None:
         cells = [_num(r.values.get(n)) for n in names]
         verdict = {None: "-", True: "pass", False: f"[red]fail[/] {escape(r.reason)}"}[r.passed]
         table.add_row(str(r.engagement), *cells, verdict)
-    # Never cut a number to fit a narrow terminal: wider than the terminal, the lines wrap
-    # there, but every value stays whole (and whole in a file or a pipe).
-    wide = Measurement.get(out, out.options.update(width=10_000), table).maximum
-    (out if wide <= out.width else Console(width=wide)).print(table)
+    out.print_whole(table)  # never a number cut to fit a narrow terminal or a pipe
 
 
 def _num(v: float | None) -> str:
@@ -335,6 +332,11 @@ def recover_cmd(
     console.print(f"{dst} written: status {rec.status.state.value} ({rec.status.reason})")
 
 
+PARQUET_NEEDS_PYARROW = (
+    'Parquet export needs pyarrow: pip install pyarrow (or "harpoon-bench[viewer]")'
+)
+
+
 def export_cmd(
     run: RunArg,
     out_dir: Annotated[Path, typer.Argument(help="Folder for one file per channel.")],
@@ -353,6 +355,8 @@ def export_cmd(
     """
     if out_dir.exists() and not out_dir.is_dir():
         _fail(f"{out_dir}: not a folder")
+    if fmt is ExportFormat.parquet and importlib.util.find_spec("pyarrow") is None:
+        _fail(PARQUET_NEEDS_PYARROW)  # before the folder is made: nothing left behind
     before = sorted(p.name for p in out_dir.iterdir()) if out_dir.is_dir() else []
     if before and not force:
         _fail(f"{out_dir}: not empty ({len(before)} files); export into a new folder, or --force")
@@ -408,7 +412,7 @@ def _export(rec: Recording, out_dir: Path, fmt: ExportFormat) -> list[str]:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
-            _fail('Parquet export needs pyarrow: pip install pyarrow (or "harpoon-bench[viewer]")')
+            _fail(PARQUET_NEEDS_PYARROW)
         for name, cols in tables.items():
             pq.write_table(pa.table(cols), out_dir / f"{name}.parquet")
         return names_out

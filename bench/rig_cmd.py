@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from bench import rig as rigmod
-from bench.term import error_text
+from bench.term import ResultConsole, error_text
 from drivers.base import ValveState
 from drivers.errors import DeviceError
 
@@ -177,7 +177,7 @@ def register(app: typer.Typer) -> None:
                 t.add_column(col)
             for x in rows:
                 t.add_row(x.device, x.backend, "[green]ok[/]" if x.ok else "[red]FAIL[/]", x.detail)
-            Console().print(t)
+            ResultConsole().print(t)
         if not all(x.ok for x in rows):
             raise typer.Exit(1)
 

@@ -27,7 +27,7 @@ from bench.sequencer import (
     EXIT_TRIPPED,
     Sequencer,
 )
-from bench.term import error_text
+from bench.term import ResultConsole, error_text
 from recordings import ResultRow, RunState
 
 EXIT_CODES = f"""Exit codes: {EXIT_OK} completed, every engagement passed; {EXIT_FAILED_CRITERIA}
@@ -160,7 +160,7 @@ def register(app: typer.Typer) -> None:
         Ctrl-C once finishes the current engagement and stops; twice stops at once.
         """
         console = Console(stderr=True)
-        out_console = Console()
+        out_console = ResultConsole()
         table = _table()
         progress = Progress(
             TextColumn("conditions"),
@@ -228,6 +228,7 @@ def register(app: typer.Typer) -> None:
         finally:
             live.stop()
         with signals_held(console):  # the exit code is decided: nothing may change it
+            # A closed stdout (`| head`) ends the output, not this exit code (ResultConsole).
             _summary(out_console, console, table, result, dry_run, realtime)
             raise typer.Exit(result.outcome.exit_code)
 

@@ -28,7 +28,7 @@ from bench.sweep import (
     run_sweep,
     sweep_points,
 )
-from bench.term import error_text
+from bench.term import ResultConsole, error_text
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_ENGINE, EXIT_INTERRUPTED = 0, 2, 3, 130
 EPILOG = f"""Exit codes: {EXIT_OK} every point has its row (points whose simulation failed
@@ -56,7 +56,7 @@ def _print_sensitivity(path: Path) -> None:
             s1 = f"{float(r['S1']):.3f} ± {float(r['S1_conf']):.3f}"
             st = f"{float(r['ST']):.3f} ± {float(r['ST_conf']):.3f}"
             table.add_row(r["metric"], r["factor"], s1, st)
-    Console().print(table)
+    ResultConsole().print(table)
 
 
 def _report(res: SweepResult) -> None:

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
+from rich.console import Console, RenderableType
 from rich.markup import escape
+from rich.measure import Measurement
 
 
 def error_text(message: object) -> str:
@@ -32,3 +36,43 @@ def output_problem(option: str, path: Path, exts: tuple[str, ...] = (), *, force
     if path.exists() and not force:
         return f"{option} {path}: exists already; --force to replace it"
     return ""
+
+
+def quiet_stdout() -> None:
+    """Point stdout at the null device after its reader went away (a closed pipe).
+
+    What is still buffered, and the interpreter's last flush, then go nowhere instead of
+    raising BrokenPipeError again at exit.
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no real stdout (a test runner's capture)
+        pass
+    finally:
+        os.close(devnull)
+
+
+class ResultConsole(Console):
+    """stdout for a command's results.
+
+    A reader that goes away (`| head`) ends the output, not the command: the rest prints
+    to nowhere and the command ends with its own exit code (rich's default is exit 1, which
+    for `run` would read as "a row failed its criteria"). And a table is never cut to fit.
+    """
+
+    def on_broken_pipe(self) -> None:
+        if self.file is sys.stdout:  # not a file the caller gave
+            quiet_stdout()
+        self.quiet = True
+
+    def print_whole(self, table: RenderableType) -> None:
+        """Print a table without cutting a cell: wider than the terminal (or 80 columns in
+        a file or a pipe), its lines wrap there, but every value stays whole."""
+        wide = Measurement.get(self, self.options.update(width=10_000), table).maximum
+        if wide <= self.width:
+            self.print(table)
+        else:
+            wider = ResultConsole(width=wide, quiet=self.quiet)
+            wider.print(table)
+            self.quiet = self.quiet or wider.quiet

@@ -342,6 +342,10 @@ def test_cli_text_table_and_exit_code_1_on_a_tolerance_failure(plain: Path) -> N
     strict = runner.invoke(app, ["compare", str(plain), "--peak-tol-pct", "0.001"], env=WIDE)
     assert strict.exit_code == 1, strict.output
     assert "FAIL" in strict.output and "0 of 3 engagements within tolerance" in strict.output
+    # In 80 columns (a pipe, a file, a narrow terminal) the lines wrap, but no cell is cut.
+    narrow = runner.invoke(app, ["compare", str(plain)], env={"COLUMNS": "80"})
+    assert narrow.exit_code == 0, narrow.output
+    assert "…" not in narrow.stdout and "peak err %" in narrow.stdout
 
 
 @pytest.mark.parametrize(

@@ -470,3 +470,20 @@ def test_live_view_close_is_bounded_and_never_raises() -> None:
     assert isinstance(problem, RuntimeError) and "unable to connect" in str(problem)
     assert calls == [("flush", rerun_live.FLUSH_TIMEOUT_S), ("disconnect", None)]
     assert 0 < rerun_live.FLUSH_TIMEOUT_S <= 5
+
+
+def test_export_parquet_without_pyarrow_says_so_and_makes_no_folder(
+    run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import bench.recording_cmd as cmd
+
+    real_find_spec = cmd.importlib.util.find_spec
+    monkeypatch.setattr(
+        cmd.importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "pyarrow" else real_find_spec(name, *a),
+    )
+    out = tmp_path / "pq"
+    res = runner.invoke(app, ["export", str(run), str(out), "--format", "parquet"])
+    assert res.exit_code == 2 and "needs pyarrow" in res.stderr
+    assert not out.exists()
