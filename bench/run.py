@@ -509,11 +509,23 @@ def run_sequence(
                 t_ns = the_rig.clock.now_ns()
                 recorder(Event(t_ns, EventKind.warning, "stop ramp", detail=ramp_note))
 
+        shown = [on_row]  # the caller's display of the rows, until it fails
+
         def row_out(row: ResultRow) -> None:
             if rows_csv is not None:
-                rows_csv.add(row)
-            if on_row is not None:
-                on_row(row)
+                rows_csv.add(row)  # data: a failure here ends the run (through the safe state)
+            show = shown[0]
+            if show is not None:
+                try:
+                    show(row)
+                except Exception as exc:
+                    # A display is not data (the row is in the recording and the CSV): a
+                    # terminal gone or a printer's bug must not end a run on the rig.
+                    shown[0] = None
+                    try:
+                        notify(f"warning: result rows are no longer shown ({exc!r})")
+                    except Exception:
+                        pass
 
         listeners = [x for x in (recorder, live) if x is not None]
 

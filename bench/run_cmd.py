@@ -159,7 +159,7 @@ def register(app: typer.Typer) -> None:
         Result rows print as they come and go into the recording and a CSV beside it.
         Ctrl-C once finishes the current engagement and stops; twice stops at once.
         """
-        console = Console(stderr=True)
+        console = ResultConsole(stderr=True)  # a closed stderr must not end the run
         out_console = ResultConsole()
         table = _table()
         progress = Progress(

@@ -38,32 +38,34 @@ def output_problem(option: str, path: Path, exts: tuple[str, ...] = (), *, force
     return ""
 
 
-def quiet_stdout() -> None:
-    """Point stdout at the null device after its reader went away (a closed pipe).
+def quiet_stream(stream: object) -> None:
+    """Point stdout or stderr at the null device after its reader went away (a closed pipe).
 
     What is still buffered, and the interpreter's last flush, then go nowhere instead of
-    raising BrokenPipeError again at exit.
+    raising BrokenPipeError again at exit. Any other stream is left alone.
     """
+    if stream is not sys.stdout and stream is not sys.stderr:
+        return
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:
-        os.dup2(devnull, sys.stdout.fileno())
-    except (OSError, ValueError):  # no real stdout (a test runner's capture)
+        os.dup2(devnull, stream.fileno())
+    except (OSError, ValueError):  # no real file behind it (a test runner's capture)
         pass
     finally:
         os.close(devnull)
 
 
 class ResultConsole(Console):
-    """stdout for a command's results.
+    """A command's output (stdout, or stderr for `run`'s live table and messages).
 
-    A reader that goes away (`| head`) ends the output, not the command: the rest prints
-    to nowhere and the command ends with its own exit code (rich's default is exit 1, which
-    for `run` would read as "a row failed its criteria"). And a table is never cut to fit.
+    A reader that goes away (`| head`, a killed `| tee`) ends the output, not the command:
+    the rest prints to nowhere and the command ends with its own exit code (rich's default
+    is SystemExit(1), which inside a run would end it, and for `run` would read as "a row
+    failed its criteria"). And a table is never cut to fit.
     """
 
     def on_broken_pipe(self) -> None:
-        if self.file is sys.stdout:  # not a file the caller gave
-            quiet_stdout()
+        quiet_stream(self.file)  # stdout or stderr; not a file the caller gave
         self.quiet = True
 
     def print_whole(self, table: RenderableType) -> None:

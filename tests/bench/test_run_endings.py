@@ -686,3 +686,38 @@ def test_a_recording_that_cannot_be_started_leaves_no_file(
     with pytest.raises(RunInputError, match="cannot create the recording: No space left"):
         _run(tmp_path)
     assert not list(tmp_path.glob("*.mcap")) and not list(tmp_path.glob("*.csv"))
+
+
+def test_a_failing_display_of_the_rows_does_not_end_the_run(tmp_path: Path) -> None:
+    def on_row(_row: object) -> None:
+        raise OSError("the terminal went away")
+
+    said: list[str] = []
+    res = _run(tmp_path, on_row=on_row, notify=said.append)
+    _check_safe(res, RunState.completed, "", EXIT_OK)
+    assert len(res.outcome.rows) == 2  # both engagements ran, and are in the CSV
+    assert len(res.csv.read_text().splitlines()) == 3  # type: ignore[union-attr]
+    assert said == ["warning: result rows are no longer shown (OSError('the terminal went away'))"]
+
+
+def test_a_run_whose_output_pipes_are_closed_still_completes(tmp_path: Path) -> None:
+    # `harpoon-bench run 2>&1 | head`, or a `| tee` killed: nobody reads the rows or the
+    # summary; the run goes on, ends in its safe state and exits with its own code.
+    import subprocess
+    import sys
+
+    seq = tmp_path / "seq.toml"
+    seq.write_text(SHORT, encoding="utf-8")
+    out = tmp_path / "run.mcap"
+    code = "import sys; from bench.cli import app; sys.argv[0] = 'harpoon-bench'; app()"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "run", str(seq), "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    proc.stderr.close()
+    assert proc.wait(timeout=300) == EXIT_OK
+    rec = read(out)
+    assert rec.finished and rec.status.state is RunState.completed
+    assert len(rec.results) == 2
