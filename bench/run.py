@@ -134,7 +134,10 @@ def remaining_conditions(sequence: Sequence, resume: Path) -> tuple[list[Conditi
         raise RunInputError(f"--resume {resume}: that run completed; nothing to resume")
     done = {int(r.values["condition"]) for r in old.results if "condition" in r.values}
     todo = [c for c in sequence.conditions() if c.index not in done]
-    return todo, f"{resume} ({state.value}: {old.status.reason or 'no reason recorded'})"
+    return (
+        todo,
+        f"{Path(resume).resolve()} ({state.value}: {old.status.reason or 'no reason recorded'})",
+    )
 
 
 def ramp_warning(conditions: list[Condition], cfg: rigs.RigConfig, steps_timeout_s: float) -> str:

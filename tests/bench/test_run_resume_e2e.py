@@ -83,7 +83,9 @@ def test_the_emulated_rig_runs_the_same_whatever_the_threads_timing(tmp_path: Pa
             assert np.array_equal(ga[k].values, gb[k].values, equal_nan=True), k
 
 
-def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(tmp_path: Path) -> None:
+def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     seq = tmp_path / "five.toml"
     seq.write_text(FIVE, encoding="utf-8")
     first = tmp_path / "first.mcap"
@@ -115,12 +117,13 @@ def test_a_killed_sweep_resumes_with_no_condition_missing_or_repeated(tmp_path: 
     done_first = [int(r.values["condition"]) for r in old.results]
     assert 2 <= len(done_first) < 5
     second = tmp_path / "second.mcap"
-    res = run_sequence(seq, "sim", out=second, resume=first)
+    monkeypatch.chdir(tmp_path)  # the old run given relative: recorded absolute
+    res = run_sequence(seq, "sim", out=second, resume=Path("first.mcap"))
     assert res.outcome.status.state is RunState.completed
     done_second = [int(r.values["condition"]) for r in read(second).results]
     assert sorted(done_first + done_second) == [0, 1, 2, 3, 4]
     assert not set(done_first) & set(done_second)
-    assert str(first) in read(second).metadata.extra["resumed_from"]
+    assert read(second).metadata.extra["resumed_from"].startswith(f"{first.resolve()} (")
     with pytest.raises(RunInputError, match="completed"):
         run_sequence(seq, "sim", out=tmp_path / "third.mcap", resume=second)
     seq.write_text(FIVE.replace("45.0]", "50.0]"), encoding="utf-8")
