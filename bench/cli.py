@@ -311,7 +311,7 @@ def _apply_variant_options(
 
 
 def _run_with_progress(scenario: Scenario, quiet: bool) -> Result:
-    from sim.kernel import is_cached
+    from sim.simulate import is_cached
 
     if not is_cached():
         console.print(

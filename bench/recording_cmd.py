@@ -330,6 +330,9 @@ def recover_cmd(
     except OSError as exc:
         _fail(f"cannot write {out or default_output(run)}: {exc.strerror}")
     console.print(f"{dst} written: status {rec.status.state.value} ({rec.status.reason})")
+    # Finished now, but what the crash left may lack the run record, the events or the
+    # results: said, exit 2, as replay of the copy would say.
+    _exit_if_partial(rec)
 
 
 PARQUET_NEEDS_PYARROW = (

@@ -430,8 +430,7 @@ def run_sequence(
     if cfg.motor.backend != "hardware":
         # Compile the simulated plant now, not at its first use inside the control loop,
         # where the stall would trip the watchdog (a fresh install compiles for a minute).
-        from sim.kernel import is_cached
-        from sim.simulate import warm_up
+        from sim.simulate import is_cached, warm_up
 
         if not is_cached():
             notify(
@@ -444,7 +443,13 @@ def run_sequence(
         path = Path(out) if out is not None else default_path(seq)
         if path.suffix != ".mcap":
             raise RunInputError(f"--out {path}: a recording ends in .mcap")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # a file where a folder should be, no permission, /proc
+            where = f"--out {path}" if out is not None else f"recording {path}"
+            raise RunInputError(
+                f"{where}: cannot make its folder {path.parent}: {exc.strerror or exc}"
+            ) from None
         for p in (path, path.with_suffix(".csv")):  # the result rows go beside it
             if p.exists():
                 raise RunInputError(f"--out {path}: {p} exists already; a run never overwrites one")

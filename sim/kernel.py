@@ -198,11 +198,4 @@ def run(
     return t, k_rec
 
 
-def is_cached() -> bool:
-    """Whether the kernel cache for these sources holds a compiled run()."""
-    from sim.jit import cache_dir
-
-    return any(cache_dir().rglob("kernel.run-*.nbi"))
-
-
-__all__ = ["NCH", "is_cached", "rhs", "run"]
+__all__ = ["NCH", "rhs", "run"]

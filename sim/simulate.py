@@ -405,6 +405,27 @@ class Plant:
         )
 
 
+def is_cached() -> bool:
+    """Whether numba's cache holds a compiled kernel run() that this install will load.
+
+    numba keeps one cache per source path (a folder named after the path's hash, below
+    the folder of these sources' hash, sim.jit) and an index whose stamp must match the
+    source file's: another install's kernel, or one of a touched file, is compiled again.
+    So the index numba itself will read is asked, not the cache folder searched.
+    """
+    try:
+        index = run._cache._cache_file  # type: ignore[attr-defined]
+        return bool(index._load_index())  # {} when missing or stale
+    except Exception:  # numba's internals moved: an index in this install's folder, at least
+        from numba.core.caching import _CacheLocator
+
+        import sim.kernel
+        from sim.jit import cache_dir
+
+        sub = _CacheLocator.get_suitable_cache_subpath(sim.kernel.__file__)
+        return any((cache_dir() / sub).glob("kernel.run-*.nbi"))
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) every compiled function the Plant calls.
 

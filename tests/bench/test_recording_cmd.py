@@ -80,8 +80,12 @@ def test_an_unfinished_file_is_shown_as_such_and_recovered(cut: Path, tmp_path: 
     assert "not finished" in res.stderr
     out = tmp_path / "fixed.mcap"
     res = runner.invoke(app, ["recover", str(cut), "-o", str(out)])
-    assert res.exit_code == 0, res.output
-    assert read(out).status.state is RunState.crashed
+    # Written and finished, status crashed; but the cut took the events' and the results'
+    # channel records with it: said, and exit 2, as replay of the copy says.
+    assert res.exit_code == 2, res.output
+    assert f"{out} written: status crashed" in res.stderr
+    assert "the run's result rows are lost" in res.stderr and "partial result" in res.stderr
+    assert read(out).status.state is RunState.crashed and read(out).finished
     res = runner.invoke(app, ["recover", str(cut), "-o", str(out)])
     assert res.exit_code == 2 and "exists" in res.stderr
 

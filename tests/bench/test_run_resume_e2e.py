@@ -196,6 +196,14 @@ def test_cli_run_bad_input_exits_2(tmp_path: Path) -> None:
     res = runner.invoke(app, ["run", str(bad)])
     assert res.exit_code == 2
     assert "bad.toml" in res.output and "sweep.0: dspeed_rpm" in res.output
+    a_file = tmp_path / "log.txt"
+    a_file.write_text("not a folder", encoding="utf-8")
+    seq = tmp_path / "five.toml"
+    seq.write_text(FIVE, encoding="utf-8")
+    res = runner.invoke(app, ["run", str(seq), "--out", str(a_file / "run.mcap")])
+    assert res.exit_code == 2, res.output
+    assert "cannot make its folder" in " ".join(res.output.split())
+    assert a_file.read_text(encoding="utf-8") == "not a folder"
 
 
 def test_cli_run_help_documents_the_exit_codes() -> None:

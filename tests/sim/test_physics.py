@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,3 +134,28 @@ def test_sleeve_free_flight_in_stage_1_matches_eq_9_4(
     m = (r.t > t0) & (r.t < t_stage2)
     x_closed = _free_travel_m(r.t[m] - t0, sy.f_a, sy.c_a, m_s)
     assert np.max(np.abs(r["x_sleeve"][m] - x_closed)) < 2e-5
+
+
+def test_is_cached_asks_the_index_numba_will_load(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # What decides the "compiling" notice: not any kernel in the shared cache folder (other
+    # installs' kernels live there too), but this install's index, fresh for its source.
+    import pickle
+
+    import numba
+
+    from sim.kernel import run
+    from sim.simulate import is_cached, warm_up
+
+    warm_up()  # compiled or loaded: numba has written this install's index
+    assert is_cached()
+    index = run._cache._cache_file
+    monkeypatch.setattr(index, "_index_path", str(tmp_path / "none.nbi"))
+    assert not is_cached()  # no index for this install's path
+    stale = tmp_path / "stale.nbi"
+    with open(stale, "wb") as f:  # numba's layout: its version, then (stamp, overloads)
+        pickle.dump(numba.__version__, f)
+        f.write(pickle.dumps((b"another source", {"key": "overload"})))
+    monkeypatch.setattr(index, "_index_path", str(stale))
+    assert not is_cached()  # an index of another (or touched) source file
