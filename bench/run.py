@@ -326,7 +326,9 @@ def signals_held(console: Any) -> Iterator[None]:
 
     The run has ended, the rig is safe, the files are closed and the exit code is decided;
     a signal now (a second Ctrl-C a moment late) would only turn that code into 130 or a
-    traceback. Main thread only; SIGKILL still ends the process.
+    traceback. Main thread only; SIGKILL still ends the process. In the harpoon-bench
+    program itself (bench.main sets HOLD_TO_EXIT) the handlers are not put back: they stay
+    through the interpreter's shutdown (a few hundred ms), where a signal would do the same.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -346,8 +348,14 @@ def signals_held(console: Any) -> Iterator[None]:
     try:
         yield
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        if not HOLD_TO_EXIT:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+
+
+# Set by the program's entry point (bench.main), never by library use or tests in-process:
+# the process ends when the command returns, so signals_held() may keep its handlers.
+HOLD_TO_EXIT = False
 
 
 class _CsvRows:

@@ -721,3 +721,56 @@ def test_a_run_whose_output_pipes_are_closed_still_completes(tmp_path: Path) -> 
     rec = read(out)
     assert rec.finished and rec.status.state is RunState.completed
     assert len(rec.results) == 2
+
+
+def test_the_program_keeps_a_finished_runs_exit_code_through_its_shutdown(
+    tmp_path: Path,
+) -> None:
+    # A Ctrl-C and a SIGTERM while the interpreter shuts down after the run (a few hundred
+    # ms, which an operator's late second press can hit): the run's code, 0, stands; not
+    # 130 from a KeyboardInterrupt, nor 143 from SIGTERM's default.
+    import subprocess
+    import sys
+
+    seq = tmp_path / "seq.toml"
+    seq.write_text(SHORT, encoding="utf-8")
+    out = tmp_path / "run.mcap"
+    script = (
+        "import atexit, os, signal, sys, time\n"
+        "from bench.main import main\n"
+        "def late():\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    time.sleep(0.2)\n"
+        "atexit.register(late)\n"
+        f"sys.argv = ['harpoon-bench', 'run', {str(seq)!r}, '--out', {str(out)!r}]\n"
+        "main()\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == EXIT_OK, proc.stderr
+    assert "the run is over and the rig is safe: exiting" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert read(out).finished
+
+
+def test_a_ctrl_c_while_the_program_loads_is_one_line_and_exit_130(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import builtins
+
+    from bench.main import main
+
+    real_import = builtins.__import__
+
+    def loading(name: str, *args, **kwargs):  # type: ignore[no-untyped-def]
+        if name == "bench.cli":
+            raise KeyboardInterrupt  # as a Ctrl-C lands in the import of numba and the model
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", loading)
+    with pytest.raises(SystemExit) as ended:
+        main()
+    assert ended.value.code == 130
+    assert capsys.readouterr().err == "harpoon-bench: interrupted while starting; nothing was run\n"
