@@ -3,12 +3,14 @@
 The commands are bench.cli's typer app; this adds how the process itself starts and ends:
 - a Ctrl-C while the program is still loading (numba, the model: a second or so) ends it
   with exit 130 and one line, not a traceback; nothing has been started then;
-- after a run, the signal handlers that keep its exit code (bench.run.signals_held) stay
-  in place through the interpreter's shutdown.
+- after a run, the signals that could change its exit code (Ctrl-C, SIGTERM, SIGHUP,
+  SIGQUIT) are ignored through the interpreter's shutdown (bench.run.signals_held), and
+  after any other command Ctrl-C is.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 
 
@@ -21,7 +23,13 @@ def main() -> None:
         sys.stderr.write("harpoon-bench: interrupted while starting; nothing was run\n")
         raise SystemExit(130) from None
     bench.run.HOLD_TO_EXIT = True
-    app()
+    try:
+        app()
+    finally:
+        # The command is over, its exit code decided: the process only exits now, and a
+        # Ctrl-C there (the interpreter's shutdown, a few hundred ms) would add a traceback
+        # or turn the code into 130. SIGTERM still ends a shutdown that hangs.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -327,8 +327,8 @@ def signals_held(console: Any) -> Iterator[None]:
     The run has ended, the rig is safe, the files are closed and the exit code is decided;
     a signal now (a second Ctrl-C a moment late) would only turn that code into 130 or a
     traceback. Main thread only; SIGKILL still ends the process. In the harpoon-bench
-    program itself (bench.main sets HOLD_TO_EXIT) the handlers are not put back: they stay
-    through the interpreter's shutdown (a few hundred ms), where a signal would do the same.
+    program itself (bench.main sets HOLD_TO_EXIT) the signals are then ignored, not put
+    back: through the interpreter's shutdown (a few hundred ms) a signal would do the same.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -348,9 +348,11 @@ def signals_held(console: Any) -> Iterator[None]:
     try:
         yield
     finally:
-        if not HOLD_TO_EXIT:
-            for sig, handler in old.items():
-                signal.signal(sig, handler)
+        for sig, handler in old.items():
+            # In the program, from here the process only exits: ignored, at the OS level,
+            # since the interpreter's shutdown puts a Python handler back to the default
+            # (which ends the process: exit -2 / 130) before it is done, and SIG_IGN not.
+            signal.signal(sig, signal.SIG_IGN if HOLD_TO_EXIT else handler)
 
 
 # Set by the program's entry point (bench.main), never by library use or tests in-process:

@@ -728,7 +728,9 @@ def test_the_program_keeps_a_finished_runs_exit_code_through_its_shutdown(
 ) -> None:
     # A Ctrl-C and a SIGTERM while the interpreter shuts down after the run (a few hundred
     # ms, which an operator's late second press can hit): the run's code, 0, stands; not
-    # 130 from a KeyboardInterrupt, nor 143 from SIGTERM's default.
+    # 130 from a KeyboardInterrupt, nor 143 from SIGTERM's default. (Here in an atexit
+    # hook; the later part of the shutdown, where Python has put its handlers back to the
+    # default, is why the program ignores them at the OS level: tested by hand.)
     import subprocess
     import sys
 
@@ -750,8 +752,7 @@ def test_the_program_keeps_a_finished_runs_exit_code_through_its_shutdown(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
     )
     assert proc.returncode == EXIT_OK, proc.stderr
-    assert "the run is over and the rig is safe: exiting" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
     assert read(out).finished
 
 
