@@ -396,27 +396,31 @@ class Cia402Motor(MotorSpeedController):
                         self._net.unsubscribe(m.cob_id, m.on_message)
 
     def close(self) -> None:
-        """Switch the drive off (shutdown) and release the bus."""
+        """Switch the drive off (shutdown), its heartbeat consumer too once it is off, and
+        release the bus."""
         if self._closed:
             return
-        node = self._node
-        self._closed = True
-        if self._net is not None:
-            try:
-                self._send_rpdo(CW_SHUTDOWN)
-            except BusOff:
-                pass
-        if node is not None and self._hb_timeout_ms and self._hb_sent_ns is not None:
-            # A host that leaves on purpose is not a lost one: switch the drive's heartbeat
-            # consumer off (0x1016:01 = 0), or it would time out after we go and log a
-            # heartbeat error (EMCY 0x8130) against a drive that is already off. Best
-            # effort: the drive is off either way, and its reaction on a timeout is safe.
-            try:
-                self._sdo_write(CONSUMER_HEARTBEAT, 0, sub=1, node=node)
-            except DeviceError:
-                pass
-        if self._own_bus and self._bus is not None:
-            self._bus.shutdown()
+        try:
+            off = False
+            if self._net is not None:
+                try:
+                    self._send_rpdo(CW_SHUTDOWN)  # before _closed: _send refuses after it
+                    self._wait(lambda: self.state != OPERATION_ENABLED, "the drive off")
+                    off = True
+                except DeviceError:
+                    pass  # not known to be off: its heartbeat consumer stays the backstop
+            if off and self._hb_timeout_ms and self._hb_sent_ns is not None:
+                # A host that leaves on purpose is not a lost one: with the drive off, its
+                # heartbeat consumer goes off too (0x1016:01 = 0), or it would time out
+                # after we go and log a heartbeat error (EMCY 0x8130). Best effort.
+                try:
+                    self._sdo_write(CONSUMER_HEARTBEAT, 0, sub=1)
+                except DeviceError:
+                    pass
+        finally:
+            self._closed = True
+            if self._own_bus and self._bus is not None:
+                self._bus.shutdown()
 
     def service(self) -> None:
         """Send the host's heartbeat when due, take in what arrived; call once per tick."""
@@ -621,10 +625,8 @@ class Cia402Motor(MotorSpeedController):
             raw = node.sdo.upload(index, 0)
         return int.from_bytes(raw, "little", signed=signed)
 
-    def _sdo_write(
-        self, index: int, value: int, *, sub: int = 0, node: canopen.RemoteNode | None = None
-    ) -> None:
-        node = node or self._sdo_node()  # a node given: close() on its way out
+    def _sdo_write(self, index: int, value: int, *, sub: int = 0) -> None:
+        node = self._sdo_node()
         obj: Any = node.object_dictionary[index]
         if sub:
             obj = obj[sub]

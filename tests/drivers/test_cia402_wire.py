@@ -343,6 +343,25 @@ def test_close_switches_the_consumer_off_so_a_clean_exit_is_no_lost_host(link: L
     assert link.frames(EMCY) == []
 
 
+def test_close_of_an_enabled_drive_switches_it_off_first(link: Link) -> None:
+    # close() without disable() (a path where that failed): the shutdown controlword goes
+    # out, and the heartbeat consumer is switched off only once the drive says it is off.
+    link.drv.enable()
+    link.drv.set_speed_rpm(300.0)
+    link.ticks(1500)
+    assert link.emu.state == d.OPERATION_ENABLED
+    link.frames()
+    link.drv.close()
+    f = link.frames()
+    assert d.CW_SHUTDOWN in cws(f)
+    assert link.emu.state != d.OPERATION_ENABLED
+    sdo = [data for cid, data in f if cid == SDO_RX]
+    assert bytes((0x23, 0x16, 0x10, 0x01, 0, 0, 0, 0)) in sdo
+    for _ in range(2000):
+        link.hw.tick()
+    assert not link.motor.read().enabled
+
+
 def test_close_of_a_host_that_never_enabled_writes_nothing(link: Link) -> None:
     link.ticks(100)
     link.frames()
