@@ -19,7 +19,7 @@ from rich.table import Table
 
 from bench import rig as rigs
 from bench.cli import _fail, console
-from bench.term import ResultConsole, output_problem
+from bench.term import ResultConsole, echo, output_problem
 from calibration import (
     DEFAULT_MAX_AGE_DAYS,
     CalibrationFile,
@@ -186,7 +186,7 @@ def fit_cmd(
         source="thesis Table 7.1 (shipped example)" if example else str(src),
     )
     if as_json:
-        typer.echo(json.dumps(_json_report(cal, result, target), indent=2))
+        echo(json.dumps(_json_report(cal, result, target), indent=2))
     else:
         _print_fit(cal, result, points, target)
     outputs: list[tuple[Path, Callable[[Path], None]]] = []
@@ -212,7 +212,7 @@ def show_cmd(
     cal = _load(cal_file)
     warning = age_warning(cal, max_age_days)
     if as_json:
-        typer.echo(
+        echo(
             json.dumps(
                 {
                     "id": cal.id,
@@ -258,7 +258,7 @@ def check_cmd(
     if warning:
         console.print(f"[bold yellow]warning:[/] {warning}")
         raise typer.Exit(1)
-    typer.echo(f"{cal_file}: {cal.id} ok (sensor {cal.sensor_id}, created {cal.created})")
+    echo(f"{cal_file}: {cal.id} ok (sensor {cal.sensor_id}, created {cal.created})")
 
 
 @calibrate_app.command("settle")
@@ -568,7 +568,7 @@ def live_cmd(
         report["rejected_steps"] = [
             {"index": r.index, "mass_kg": r.step.mass_kg, "reason": r.reason} for r in res.rejected
         ]
-        typer.echo(json.dumps(report, indent=2))
+        echo(json.dumps(report, indent=2))
     else:
         _print_fit(cal, result, points, target)
     if res.rejected:

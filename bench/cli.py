@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from bench.term import ResultConsole, error_text, output_problem
+from bench.term import ResultConsole, echo, error_text, output_problem
 from sim import ParameterError, Params, Result, Scenario, load_params, simulate
 from sim.params import override
 
@@ -241,7 +241,7 @@ def simulate_cmd(
     if as_json:
         if len(result.shifts) == 1:
             summary.pop("shifts", None)  # the one shift's keys are the top level
-        typer.echo(json.dumps(summary, indent=2))
+        echo(json.dumps(summary, indent=2))
     else:
         _print_summary(result)
     try:

@@ -22,7 +22,7 @@ from bench.compare import (
     load,
     parse_bounds,
 )
-from bench.term import ResultConsole, error_text, output_problem
+from bench.term import ResultConsole, echo, error_text, output_problem
 from sim import ParameterError, load_params
 
 
@@ -211,7 +211,7 @@ def register(app: typer.Typer) -> None:
             data = result.to_dict()
             if fitted is not None:
                 data["fit"] = fitted.to_dict()
-            typer.echo(json.dumps(data, indent=2))
+            echo(json.dumps(data, indent=2))
         else:
             if fitted is not None:
                 out.print_whole(_table(fitted.before, "before the fit"))

@@ -28,7 +28,9 @@ def main() -> None:
     finally:
         # The command is over, its exit code decided: the process only exits now, and a
         # Ctrl-C there (the interpreter's shutdown, a few hundred ms) would add a traceback
-        # or turn the code into 130. SIGTERM still ends a shutdown that hangs.
+        # or turn the code into 130. After a run SIGTERM, SIGHUP and SIGQUIT are ignored
+        # as well (bench.run.operator_signals); SIGKILL ends a shutdown that hangs. This is
+        # the process's own entry point: not for in-process use, which it would leave so.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 

@@ -22,7 +22,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from bench.term import ResultConsole, error_text, output_problem
+from bench.term import ResultConsole, echo, error_text, output_problem
 from recordings import Recording, RecordingError, read, recover
 from recordings.recover import default_output
 
@@ -84,7 +84,7 @@ def info_cmd(
     """Show a recording's status, provenance, channels, events, results and problems."""
     rec = _load(run)
     if as_json:
-        typer.echo(json.dumps(rec.summary(), indent=2))
+        echo(json.dumps(rec.summary(), indent=2))
         _exit_if_partial(rec)
         return
     out = ResultConsole()
@@ -155,7 +155,7 @@ def replay_cmd(
     if redetect_:
         _print_redetect(rec, as_json=as_json)
     elif as_json:
-        typer.echo(json.dumps(rec.summary(), indent=2))
+        echo(json.dumps(rec.summary(), indent=2))
     else:
         _print_replay(rec)
     if rerun and not redetect_:
@@ -175,7 +175,7 @@ def _print_redetect(rec: Recording, *, as_json: bool = False) -> None:
         def num(v: float) -> float | None:
             return v if math.isfinite(v) else None
 
-        typer.echo(
+        echo(
             json.dumps(
                 {
                     "path": str(rec.path),

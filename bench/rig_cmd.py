@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.table import Table
 
 from bench import rig as rigmod
-from bench.term import ResultConsole, error_text
+from bench.term import ResultConsole, echo, error_text
 from drivers.base import ValveState
 from drivers.errors import DeviceError
 
@@ -166,7 +166,7 @@ def register(app: typer.Typer) -> None:
         with r:
             rows = check(r)
         if as_json:
-            print(
+            echo(
                 json.dumps(
                     {"rig": r.name, "source": r.source, "devices": [asdict(x) for x in rows]}
                 )

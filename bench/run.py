@@ -13,7 +13,6 @@ import csv
 import json
 import signal
 import sys
-import threading
 import time
 import tomllib
 from collections.abc import Callable, Iterator
@@ -226,7 +225,7 @@ _STOP_SIGNALS = {
 }
 
 
-RUN_OVER_MESSAGE = "the run is over and the rig is safe: finishing the recording first"
+RUN_OVER_MESSAGE = "the run is over and the rig is safe: finishing the recording and the summary"
 
 
 @contextmanager
@@ -236,9 +235,9 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
 
     Yields run_over(): call it when the sequencer has returned. From then on the rig is
     safe, and a signal only says that the run is being finished (the recording's end record
-    and summary, the result CSV, the devices closed), so that an impatient Ctrl-C cannot
-    leave a completed run's file unfinished. SIGKILL still ends it; `harpoon-bench recover`
-    then finishes the file.
+    and summary, the result CSV, the devices closed, the caller's on_end summary), so that
+    an impatient Ctrl-C cannot leave a completed run's file unfinished or change its exit
+    code. SIGKILL still ends it; `harpoon-bench recover` then finishes the file.
     """
     presses = 0
     over = False
@@ -316,47 +315,16 @@ def operator_signals(seq: Sequencer, notify: Callable[[str], None]) -> Iterator[
         yield run_over
     finally:
         for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
-@contextmanager
-def signals_held(console: Any) -> Iterator[None]:
-    """After a run: Ctrl-C and the stop signals only say that it is over, while the CLI
-    prints the summary and exits.
-
-    The run has ended, the rig is safe, the files are closed and the exit code is decided;
-    a signal now (a second Ctrl-C a moment late) would only turn that code into 130 or a
-    traceback. Main thread only; SIGKILL still ends the process. In the harpoon-bench
-    program itself (bench.main sets HOLD_TO_EXIT) the signals are then ignored, not put
-    back: through the interpreter's shutdown (a few hundred ms) a signal would do the same.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def noted(_sig: int, _frame: FrameType | None) -> None:
-        try:
-            console.print("[yellow]the run is over and the rig is safe: exiting[/]")
-        except BaseException:
-            pass
-
-    old = {
-        sig: signal.signal(sig, noted)
-        for sig in (signal.SIGINT, *_STOP_SIGNALS)
-        if signal.getsignal(sig) is not signal.SIG_IGN
-    }
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            # In the program, from here the process only exits: ignored, at the OS level,
-            # since the interpreter's shutdown puts a Python handler back to the default
-            # (which ends the process: exit -2 / 130) before it is done, and SIG_IGN not.
-            signal.signal(sig, signal.SIG_IGN if HOLD_TO_EXIT else handler)
+            # In the program (bench.main sets HOLD_TO_EXIT), once the run is over the
+            # process only exits: ignored at the OS level from here, with no gap, since
+            # the interpreter's shutdown puts a Python handler back to the default (which
+            # ends the process: exit -2 / 130, or 143 for SIGTERM) and SIG_IGN not.
+            signal.signal(sig, signal.SIG_IGN if over and HOLD_TO_EXIT else handler)
 
 
 # Set by the program's entry point (bench.main), never by library use or tests in-process:
-# the process ends when the command returns, so signals_held() may keep its handlers.
+# the process ends when the command returns, so operator_signals() need not put the old
+# handlers back after a run, and ignores the signals instead.
 HOLD_TO_EXIT = False
 
 
@@ -402,8 +370,14 @@ def run_sequence(
     notify: Callable[[str], None] = lambda _msg: None,
     watchdog_s: float | None = None,
     view: bool | str | Path = False,
+    on_end: Callable[[RunResult], None] | None = None,
 ) -> RunResult:
-    """Run a sequence on a rig; every ending goes through the sequencer's safe state."""
+    """Run a sequence on a rig; every ending goes through the sequencer's safe state.
+
+    on_end(result), if given, runs when all is closed, with the operator's signal handlers
+    (install_signals) still in place: the CLI prints its summary there, so that no signal
+    between the run's end and the summary can change the exit code.
+    """
     if view is True:
         from recordings.rerun_export import display_problem
 
@@ -477,6 +451,7 @@ def run_sequence(
     rows_csv: _CsvRows | None = None
     live = None
     handlers = ExitStack()
+    finished: RunResult | None = None
     try:
         if view:
             from recordings.rerun_live import LiveView
@@ -587,6 +562,7 @@ def run_sequence(
                 outcome.status = RunStatus(st.state, why, st.t_ns)
                 if outcome.exit_code in (EXIT_OK, EXIT_FAILED_CRITERIA):
                     outcome.exit_code = EXIT_ERROR
+        finished = RunResult(outcome, path, rows_csv.path if rows_csv else None, conditions, seq)
     except BaseException:
         if recorder is not None and recorder.status is None:
             # Failed outside the sequencer's run (which ends in its safe state whatever
@@ -605,7 +581,10 @@ def run_sequence(
                     notify(f"warning: live view: the viewer did not take the last data ({lost})")
             finally:
                 the_rig.close()  # whatever the CSV or the viewer did: the devices let go
-    return RunResult(outcome, path, rows_csv.path if rows_csv else None, conditions, seq)
+            if finished is not None and on_end is not None:
+                on_end(finished)  # the caller's summary, the operator's handlers still on
+    assert finished is not None  # set at the end of the try, or it raised
+    return finished
 
 
 def _metadata(rig: rigs.Rig, seq: Sequence, rig_source: str, resumed_from: str) -> Metadata:

@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from bench import rig as rigs
-from bench.run import RunInputError, RunResult, run_sequence, signals_held
+from bench.run import RunInputError, RunResult, run_sequence
 from bench.sequence import SHIPPED as SHIPPED_SEQUENCES
 from bench.sequencer import (
     EXIT_ABORTED,
@@ -206,6 +206,14 @@ def register(app: typer.Typer) -> None:
                 raise typer.Exit(EXIT_BAD_INPUT)
             if rig != "sim":
                 console.print(f"dry run: on the simulated rig instead of {rig} (its file checked)")
+
+        def on_end(result: RunResult) -> None:
+            # Inside the run's signal handling: no signal from the run's end to here can
+            # change the exit code. A closed stdout (`| head`) ends the output, not the
+            # exit code either (ResultConsole).
+            live.stop()  # the live table gives way to the summary
+            _summary(out_console, console, table, result, dry_run, realtime)
+
         try:
             result = run_sequence(
                 sequence,
@@ -220,6 +228,7 @@ def register(app: typer.Typer) -> None:
                 install_signals=True,
                 view=view,
                 notify=lambda m: console.print(f"[yellow]{m}[/]", soft_wrap=True),
+                on_end=on_end,
             )
         except RunInputError as exc:
             live.stop()
@@ -227,10 +236,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_BAD_INPUT) from None
         finally:
             live.stop()
-        with signals_held(console):  # the exit code is decided: nothing may change it
-            # A closed stdout (`| head`) ends the output, not this exit code (ResultConsole).
-            _summary(out_console, console, table, result, dry_run, realtime)
-            raise typer.Exit(result.outcome.exit_code)
+        raise typer.Exit(result.outcome.exit_code)
 
 
 def _dry_run_problem(rig: str, out: Path | None, view: bool) -> str:

@@ -428,6 +428,9 @@ class Sequencer:
                 float(misses),
                 detail=timing,
             )
+        except Exception as exc:  # the listener's own failure is the caller's to report
+            self.safe.problems.append(f"recording the loop timing failed: {exc}")
+        try:
             self._event(EventKind.info, "end", status.state.value, detail=status.reason)
         except Exception as exc:  # the listener's own failure is the caller's to report
             self.safe.problems.append(f"recording the end failed: {exc}")

@@ -6,6 +6,7 @@ import os
 import sys
 from pathlib import Path
 
+import typer
 from rich.console import Console, RenderableType
 from rich.markup import escape
 from rich.measure import Measurement
@@ -75,6 +76,26 @@ class ResultConsole(Console):
         if wide <= self.width:
             self.print(table)
         else:
-            wider = ResultConsole(width=wide, quiet=self.quiet)
+            wider = ResultConsole(
+                width=wide,
+                file=self.file,
+                quiet=self.quiet,
+                force_terminal=self.is_terminal,
+                no_color=self.no_color,
+                color_system=self.color_system,  # type: ignore[arg-type]
+            )
             wider.print(table)
             self.quiet = self.quiet or wider.quiet
+
+
+def echo(text: str) -> None:
+    """Print a line of plain output (JSON, a status line) to stdout.
+
+    As for ResultConsole: a reader that goes away (`--json | head`) ends the output, not
+    the command, which still ends with its own exit code (click's would be 1).
+    """
+    try:
+        typer.echo(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        quiet_stream(sys.stdout)

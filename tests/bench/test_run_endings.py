@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import bench.rig
-from bench.run import RunInputError, RunResult, run_sequence
+from bench.run import RUN_OVER_MESSAGE, RunInputError, RunResult, run_sequence
 from bench.sequencer import (
     EXIT_ABORTED,
     EXIT_ERROR,
@@ -162,7 +162,7 @@ def test_signals_while_the_recording_is_finished_leave_a_completed_file(
 
     def close(self, status):  # type: ignore[no-untyped-def]
         os.kill(os.getpid(), signal.SIGINT)
-        os.kill(os.getpid(), signal.SIGTERM)
+        _send(signal.SIGTERM)
         return real_close(self, status)
 
     monkeypatch.setattr(recordings.writer.Recorder, "close", close)
@@ -170,7 +170,7 @@ def test_signals_while_the_recording_is_finished_leave_a_completed_file(
     res = _run(tmp_path, install_signals=True, notify=said.append)
     _check_safe(res, RunState.completed, "", EXIT_OK)
     assert _operator_events(res) == []
-    assert said.count("the run is over and the rig is safe: finishing the recording first") == 2
+    assert said.count(RUN_OVER_MESSAGE) == 2
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
 
 
@@ -187,7 +187,7 @@ def test_signals_while_the_devices_are_closed_leave_the_run_as_it_ended(
     said: list[str] = []
     res = _run(tmp_path, install_signals=True, notify=said.append)
     _check_safe(res, RunState.completed, "", EXIT_OK)
-    assert said.count("the run is over and the rig is safe: finishing the recording first") == 1
+    assert said.count(RUN_OVER_MESSAGE) == 1
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back after
 
 
@@ -212,13 +212,22 @@ def test_cli_a_late_ctrl_c_does_not_change_the_exit_code(
     seq.write_text(SHORT, encoding="utf-8")
     res = CliRunner().invoke(app, ["run", str(seq), "--out", str(tmp_path / "run.mcap")])
     assert res.exit_code == EXIT_OK, res.output
-    assert "the run is over and the rig is safe: exiting" in " ".join(res.output.split())
+    assert RUN_OVER_MESSAGE in " ".join(res.output.split())
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+def _send(num: int) -> None:
+    # Only with a handler in place: a regression must fail the test, not kill pytest.
+    assert signal.getsignal(num) not in (signal.SIG_DFL, None)
+    os.kill(os.getpid(), num)
+
+
+def _sigterm(_seq: Sequencer) -> None:
+    _send(signal.SIGTERM)
+
+
 def test_sigterm_stops_at_once(tmp_path: Path) -> None:
-    res = _run(tmp_path, _at(1.5, lambda _s: os.kill(os.getpid(), signal.SIGTERM)),
-               install_signals=True)  # fmt: skip
+    res = _run(tmp_path, _at(1.5, _sigterm), install_signals=True)
     _check_safe(res, RunState.aborted, "SIGTERM", EXIT_ABORTED)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers restored
     [(action, state, t_ns)] = _operator_events(res)
@@ -461,7 +470,7 @@ def test_a_closed_terminal_or_a_quit_stops_at_once_through_the_safe_state(
     tmp_path: Path, sig: str
 ) -> None:
     num = getattr(signal, sig)
-    res = _run(tmp_path, _at(1.5, lambda _s: os.kill(os.getpid(), num)), install_signals=True)
+    res = _run(tmp_path, _at(1.5, lambda _s: _send(num)), install_signals=True)
     _check_safe(res, RunState.aborted, f"{sig}: stopped at once", EXIT_ABORTED)
     assert signal.getsignal(num) is signal.SIG_DFL  # handlers restored
     [(action, state, _t)] = _operator_events(res)
@@ -739,7 +748,16 @@ def test_the_program_keeps_a_finished_runs_exit_code_through_its_shutdown(
     out = tmp_path / "run.mcap"
     script = (
         "import atexit, os, signal, sys, time\n"
+        "import bench.run_cmd\n"
         "from bench.main import main\n"
+        "real_run = bench.run_cmd.run_sequence\n"
+        "def run_then_signals(*args, **kwargs):\n"  # just after the run, before the exit
+        "    result = real_run(*args, **kwargs)\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    time.sleep(0.05)\n"
+        "    return result\n"
+        "bench.run_cmd.run_sequence = run_then_signals\n"
         "def late():\n"
         "    os.kill(os.getpid(), signal.SIGINT)\n"
         "    os.kill(os.getpid(), signal.SIGTERM)\n"

@@ -66,7 +66,10 @@ def test_commands_that_print_to_a_closed_pipe_end_with_their_own_exit_code() -> 
     code = "import sys; from bench.cli import app; sys.argv[0] = 'harpoon-bench'; app()"
     for args, expected in (
         (["replay", str(sample("engagements-500rpm.mcap"))], 0),
+        (["replay", str(sample("engagements-500rpm.mcap")), "--json"], 0),
+        (["info", str(sample("engagements-500rpm.mcap")), "--json"], 0),
         (["simulate", "--topology", "rig", "--synchronizer", "unilateral"], 0),
+        (["simulate", "--topology", "rig", "--synchronizer", "unilateral", "--json"], 0),
     ):
         proc = subprocess.Popen(
             [sys.executable, "-c", code, *args],
