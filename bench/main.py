@@ -4,8 +4,8 @@ The commands are bench.cli's typer app; this adds how the process itself starts 
 - a Ctrl-C while the program is still loading (numba, the model: a second or so) ends it
   with exit 130 and one line, not a traceback; nothing has been started then;
 - after a run, the signals that could change its exit code (Ctrl-C, SIGTERM, SIGHUP,
-  SIGQUIT) are ignored through the interpreter's shutdown (bench.run.signals_held), and
-  after any other command Ctrl-C is.
+  SIGQUIT) are ignored through the interpreter's shutdown (bench.run.operator_signals,
+  with HOLD_TO_EXIT set here), and after any other command Ctrl-C is.
 """
 
 from __future__ import annotations
