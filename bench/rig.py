@@ -84,6 +84,9 @@ class PlantSection(FileModel):
     params: str | None = None  # parameter file, relative to the rig file
     gear: Annotated[int, Field(ge=1, le=3)] = 1
     motor_rpm: Annotated[float, Field(ge=-MAX_SPEED_RPM, le=MAX_SPEED_RPM)] = 1500.0
+    # Where the prong meets the ring teeth at each firing: the parameters' ring_phase_rad,
+    # or drawn over one tooth pitch from the rig's seed, as on the real rig.
+    alignment: Literal["fixed", "random"] = "fixed"
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -584,7 +587,7 @@ def _make_hardware(cfg: RigConfig, source: str, base: Path) -> SimHardware:
     try:
         plant = Plant(
             params, gear=pl.gear, motor_rpm=pl.motor_rpm, topology=pl.topology,
-            synchronizer=pl.synchronizer,
+            synchronizer=pl.synchronizer, alignment=pl.alignment, alignment_seed=cfg.rig.seed,
         )  # fmt: skip
     except ValueError as e:
         raise RigFileError(f"{source}: plant: {e}") from e

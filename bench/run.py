@@ -595,7 +595,11 @@ def _metadata(rig: rigs.Rig, seq: Sequence, rig_source: str, resumed_from: str) 
         from recordings.types import dumps_params
 
         params = dumps_params(hw.plant.params)
-        plant = {"topology": hw.plant.topology, "synchronizer": hw.plant.synchronizer}
+        plant = {
+            "topology": hw.plant.topology,
+            "synchronizer": hw.plant.synchronizer,
+            "alignment": hw.plant.alignment,
+        }
     extra = {
         "sequence_name": seq.name,
         "conditions": str(len(seq.conditions())),

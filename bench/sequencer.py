@@ -259,6 +259,7 @@ class Sequencer:
         self._beat = time.monotonic()
         self._watchdog_armed = False
         self._last_stage = -1
+        self._n_aligned = 0  # starting angles the simulated plant has drawn and we recorded
         self.safe = SafeReport()
         # Latest readings.
         self.motor_rpm = 0.0
@@ -531,6 +532,14 @@ class Sequencer:
             if stage != self._last_stage:
                 self._last_stage = stage
                 self._event(EventKind.stage, "stage", str(stage), float(stage))
+            drawn = hw.plant.alignments  # plant alignment "random": one per engagement
+            if len(drawn) > self._n_aligned:
+                for _t, gear, angle in drawn[self._n_aligned :]:
+                    self._event(
+                        EventKind.info, "alignment", f"{angle:+.4f} rad", angle,
+                        f"gear {gear}: the prong's starting angle the simulated plant drew",
+                    )  # fmt: skip
+                self._n_aligned = len(drawn)
         buf = self._buf
         buf.add(t, vals)
         buf.add_block("encoder_counts", counts.t_ns, counts.values)

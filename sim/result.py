@@ -18,7 +18,7 @@ class Event:
     """A timestamped discrete event of the run."""
 
     t_s: float
-    kind: str  # "stage", "phase", "lock", "nudge"
+    kind: str  # "stage", "phase", "lock", "nudge", "alignment" (Plant, alignment "random")
     value: str
 
 

@@ -21,6 +21,9 @@ from sim.synchronizer import begin_engagement, release
 
 _EVENT_CAPACITY = 20000
 _CHUNK_S = 0.05
+# Where the prong meets the ring teeth when an engagement starts: the parameters'
+# ring_phase_rad every time, or drawn afresh over one tooth pitch, as on a real rig.
+ALIGNMENTS = ("fixed", "random")
 
 
 class SimulationError(RuntimeError):
@@ -175,12 +178,30 @@ class Plant:
         *,
         topology: str = "vehicle",
         synchronizer: str = "bilateral",
+        alignment: str = "fixed",
+        alignment_seed: int = 0,
     ) -> None:
         """Start engaged in ``gear`` at ``motor_rpm``.
 
         Vehicle: the motor in torque mode at ``motor_torque_nm``. Rig: the drive's speed
         loop holding ``motor_rpm`` against the brake.
+
+        alignment: where the prong starts against the target ring's teeth when an
+        engagement leaves neutral. "fixed": ring_phase_rad of the parameters, every time
+        (reproducible, the fitted model). "random": drawn uniformly over one tooth pitch
+        for each engagement from a generator seeded with ``alignment_seed``, as on a real
+        rig, where nothing sets the teeth's angles at firing; the angles drawn are in
+        ``alignments`` and in ``events()``.
         """
+        if alignment not in ALIGNMENTS:
+            raise ValueError(
+                f"alignment = {alignment!r}: must be 'fixed' (the parameters' ring_phase_rad "
+                "at every engagement) or 'random' (drawn over one tooth pitch each time)"
+            )
+        self.alignment = alignment
+        self._align_rng = np.random.default_rng(alignment_seed) if alignment == "random" else None
+        # (time, gear 1-3, angle in rad) of each engagement's drawn starting angle.
+        self.alignments: list[tuple[float, int, float]] = []
         self.topology = topology
         self.synchronizer = synchronizer
         self.params = params or Params()
@@ -289,9 +310,24 @@ class Plant:
             if shift_force < 0 and self._d[L.D_LOCK] > 0.0:
                 release(self._d)  # the same start of disengagement as simulate()'s phase II
             if shift_force > 0 and self._d[L.D_MODE] == L.M_NEUTRAL:
-                # The same start of engagement as simulate()'s phase IV.
-                begin_engagement(self._y, self._d, self._p, int(self._d[L.D_GEAR]))
+                self._begin_engagement()
             self._d[L.D_FEXT] = float(shift_force)
+
+    def _begin_engagement(self) -> None:
+        """The same start of engagement as simulate()'s phase IV, the prong placed as
+        ``alignment`` says."""
+        g = int(self._d[L.D_GEAR])
+        p = self._p
+        if self._align_rng is not None:
+            pitch = float(p[L.PITCH])
+            if p[L.VARIANT] > 0.0:  # unilateral: from the ring tooth's leading flank
+                angle = float(self._align_rng.uniform(0.0, pitch))
+            else:  # bilateral: from the groove centre, either side
+                angle = float(self._align_rng.uniform(-0.5 * pitch, 0.5 * pitch))
+            p = p.copy()
+            p[L.RING_PHASE + g] = angle
+            self.alignments.append((self._t, g + 1, angle))
+        begin_engagement(self._y, self._d, p, g)
 
     def step(self, dt_s: float, rec: np.ndarray | None = None) -> PlantOutputs:
         """Advance by dt_s, a whole number of integrator steps; optionally record samples
@@ -361,8 +397,13 @@ class Plant:
         )
 
     def events(self) -> list[Event]:
-        """Stage, lock and nudge events since the plant was made."""
-        return decode_events(self._ev, int(self._cnt[0]))
+        """Stage, lock and nudge events since the plant was made, and the starting angles
+        drawn with alignment "random" (kind "alignment")."""
+        events = decode_events(self._ev, int(self._cnt[0]))
+        if not self.alignments:
+            return events
+        drawn = [Event(t, "alignment", f"{a:+.4f} rad (gear {g})") for t, g, a in self.alignments]
+        return sorted(events + drawn, key=lambda e: e.t_s)
 
     def outputs(self) -> PlantOutputs:
         """Read the plant's outputs now.

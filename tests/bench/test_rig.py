@@ -89,6 +89,8 @@ def write(tmp_path: Path, text: str) -> Path:
             "motor.can_heartbeat_timeout_s",
         ),
         ('[rig]\nseed = "7"\n' + GOOD, "rig.seed"),
+        ('[plant]\nalignment = "sometimes"\n' + GOOD, "plant.alignment"),
+        ('[plant]\nalignment = "random"\n' + GOOD, None),
         ("[calibration]\nrange_v = [0, 5]\n" + GOOD, None),  # integers are numbers
     ],
 )
