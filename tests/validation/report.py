@@ -21,6 +21,7 @@ from tests.validation.tables import (
     ROWS,
     TIME_TOL,
     Row,
+    alignment_span,
     row_within,
     run_all,
     within,
@@ -84,6 +85,8 @@ def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
         "|---|---|",
         *[f"| {o.name} | {'holds' if o.holds(results) else 'does not hold'} |" for o in ORDERINGS],
         "",
+        *_alignment(results),
+        "",
         *_unilateral(),
         "",
         "## Assumed values used",
@@ -96,6 +99,46 @@ def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
             f"| {name} | {_val(a.value)} | {a.unit} | {'yes' if a.fitted else 'no'} | {a.reason} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _alignment(results: dict[Row, ShiftMetrics]) -> list[str]:
+    """Every row again, with the target gear's starting angle stepped over one pitch."""
+    steps = alignment_span(ROWS[0]).steps
+    lines = [
+        "## Over the prong alignment the thesis does not state",
+        "",
+        "The rows above start every engagement into a gear at the fitted angle",
+        "(`ring_phase_rad`); each of the thesis's runs had its own, which it does not give.",
+        f"Here every row is run {steps} times, the target gear's starting angle stepped over one",
+        "tooth pitch (`tests.validation.tables.alignment_span`). The engaging time sweeps a",
+        "sawtooth in the angle: a thesis time inside the span is one some alignment gives, so",
+        "these times cannot tell the alignment's share from the physics'. A thesis peak that no",
+        f"angle brings within {PEAK_TOL:.0%} is a miss of the physics.",
+        "",
+        "| table | shift | k_rg | t_eng thesis (s) | model, fitted | shortest | longest |"
+        " thesis time reached | peak thesis (Nm) | model peaks | within 25% for some angle |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    n_time = n_peak = 0
+    for row in ROWS:
+        sp = alignment_span(row)
+        t_ok, p_ok = sp.holds_time(row.time_s), sp.peak_reachable(row.peak, PEAK_TOL)
+        n_time += t_ok
+        n_peak += p_ok
+        lines.append(
+            f"| {row.table} | {row.gears[0]}->{row.gears[1]} | {row.k_rg:g} | {row.time_s:.4f} | "
+            f"{results[row].engaging_time_s:.4f} | {sp.t_min:.4f} | {sp.t_max:.4f} | "
+            f"{'yes' if t_ok else 'no'} | {row.peak:.2f} | {sp.peak_min:.2f}-{sp.peak_max:.2f} | "
+            f"{'yes' if p_ok else 'no'} |"
+        )
+    every = all(alignment_span(r).engaged == steps for r in ROWS)
+    lines += [
+        "",
+        f"The thesis's engaging time is reached in {n_time} of {len(ROWS)} rows and its torque "
+        f"peak within {PEAK_TOL:.0%} in {n_peak}; "
+        + ("every angle engages." if every else "not every angle engages."),
+    ]
+    return lines
 
 
 def _unilateral() -> list[str]:

@@ -6,8 +6,12 @@ docs/validation.md, so the document and the tests show the same numbers.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
 
 from sim import Params, Scenario, ShiftMetrics, simulate
 
@@ -121,3 +125,59 @@ ORDERINGS: list[Ordering] = [
 def run_all(params: Params | None = None) -> dict[Row, ShiftMetrics]:
     """Every row's model result."""
     return {row: run_row(row, params) for row in ROWS}
+
+
+# Starting angles per tooth pitch for alignment_span().
+ALIGNMENT_STEPS = 40
+
+
+@dataclass(frozen=True)
+class Span:
+    """A row's engaging time and torque peak over the prong alignment the thesis leaves out.
+
+    The fitted model starts every engagement into a gear at one angle (ring_phase_rad);
+    the thesis's runs each had their own, unstated. Over one tooth pitch of starting
+    angles the engaging time sweeps a sawtooth, so a thesis time inside [t_min, t_max] is
+    one some alignment gives; a torque peak outside [peak_min, peak_max] is one no
+    alignment gives.
+    """
+
+    t_min: float
+    t_max: float
+    peak_min: float
+    peak_max: float
+    engaged: int  # of ALIGNMENT_STEPS starting angles
+    steps: int
+
+    def holds_time(self, t: float) -> bool:
+        """The thesis's time t is one some starting angle gives."""
+        return self.t_min <= t <= self.t_max
+
+    def peak_reachable(self, peak: float, tol: float) -> bool:
+        """Some starting angle puts the torque peak within tol of the thesis's."""
+        return self.peak_min <= peak * (1.0 + tol) and self.peak_max >= peak * (1.0 - tol)
+
+
+@cache
+def alignment_span(row: Row, steps: int = ALIGNMENT_STEPS) -> Span:
+    """The row run with the target gear's starting angle stepped over one tooth pitch."""
+    base = Params()
+    sy = base.synchronizer
+    gear = row.gears[1]
+    times, peaks = [], []
+    for frac in np.linspace(-1.0, 1.0, steps, endpoint=False):
+        phases = list(sy.ring_phase_rad)
+        phases[gear - 1] = float(frac) * 0.5 * sy.pitch_rad
+        m = run_row(row, base.replace(synchronizer={"ring_phase_rad": phases}))
+        if m.engaged:
+            times.append(m.engaging_time_s)
+            peaks.append(m.torque_peak_nm)
+    nan = math.nan
+    return Span(
+        min(times, default=nan),
+        max(times, default=nan),
+        min(peaks, default=nan),
+        max(peaks, default=nan),
+        len(times),
+        steps,
+    )

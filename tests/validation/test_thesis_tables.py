@@ -8,7 +8,15 @@ from __future__ import annotations
 
 import pytest
 
-from tests.validation.tables import ORDERINGS, ROWS, row_within, run_all
+from tests.validation.tables import (
+    ALIGNMENT_STEPS,
+    ORDERINGS,
+    PEAK_TOL,
+    ROWS,
+    alignment_span,
+    row_within,
+    run_all,
+)
 
 # Orderings the fitted model breaks (see docs/validation.md, "Orderings").
 NOT_MET: set[str] = set()
@@ -49,3 +57,26 @@ def test_thesis_ordering(results, ordering) -> None:  # type: ignore[no-untyped-
 def test_row_list_is_the_thesis_tables() -> None:
     assert len(ROWS) == 17
     assert sum(r.table == "9.3" for r in ROWS) == 15
+
+
+def test_every_thesis_engaging_time_is_one_some_alignment_gives() -> None:
+    # The thesis does not state where the prong starts; over one pitch of starting angles
+    # every row engages, and the thesis's time lies between the model's shortest and
+    # longest.
+    for row in ROWS:
+        span = alignment_span(row)
+        assert span.engaged == ALIGNMENT_STEPS, (row.table, row.gears, row.k_rg)
+        assert span.holds_time(row.time_s), (row.table, row.gears, row.k_rg, span)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="not met: Table 9.5's 2500 Nm/rad peak (24 Nm) is 65-74 Nm at every alignment",
+)
+def test_every_thesis_torque_peak_is_within_tolerance_at_some_alignment() -> None:
+    missed = [
+        (row.table, row.gears, row.k_rg)
+        for row in ROWS
+        if not alignment_span(row).peak_reachable(row.peak, PEAK_TOL)
+    ]
+    assert not missed
