@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -177,9 +178,18 @@ def _window_stats(t: np.ndarray, torque: np.ndarray, jerk: np.ndarray, a: float,
 
 
 def failure_reason(
-    unilateral: bool, dspeed_rpm: float, ring_travel_rad: float, opening_rad: float, t_s: float
+    unilateral: bool,
+    dspeed_rpm: float,
+    ring_travel_rad: float,
+    opening_rad: float,
+    t_s: float,
+    groove_rad: float = math.inf,
 ) -> str:
-    """Say why an engagement that started did not lock up within t_s."""
+    """Say why an engagement that started did not lock up within t_s.
+
+    Unilateral: opening_rad is the ring deflection that brings the prong to the dog-gear
+    chamfer, groove_rad the one that brings it past the chamfer into the groove.
+    """
     if unilateral and dspeed_rpm <= 0.0:
         return (
             f"sleeve slower than the dog gear ({dspeed_rpm:+.1f} rpm): the unilateral "
@@ -190,6 +200,13 @@ def failure_reason(
             f"speed difference too small ({dspeed_rpm:+.1f} rpm): the guide ring was pushed "
             f"{ring_travel_rad * 1e3:.1f} mrad of the {opening_rad * 1e3:.1f} mrad that bring "
             "the prong to the dog-gear chamfer"
+        )
+    if unilateral and ring_travel_rad < groove_rad:
+        return (
+            f"speed difference too small ({dspeed_rpm:+.1f} rpm) for the spring: the guide "
+            f"ring was pushed {ring_travel_rad * 1e3:.1f} mrad, the prong reached the dog-gear "
+            f"chamfer and was pushed back before the {groove_rad * 1e3:.1f} mrad that open the "
+            "groove"
         )
     return f"did not lock up within {t_s:.2f} s of leaving neutral"
 
@@ -216,6 +233,7 @@ def shift_metrics(
     rigid_gain: tuple[float, float, float] = (0.0, 0.0, 0.0),
     unilateral: bool = False,
     opening_rad: float = 0.0,
+    groove_rad: float = math.inf,
 ) -> list[ShiftMetrics]:
     """Split the run into shifts by their phase events and measure each one.
 
@@ -295,7 +313,9 @@ def shift_metrics(
             ""
             if engaged
             else (
-                failure_reason(unilateral, dspeed, travel, opening_rad, t_end_run - t_iv)
+                failure_reason(
+                    unilateral, dspeed, travel, opening_rad, t_end_run - t_iv, groove_rad
+                )
                 if "IV" in starts
                 else "the run ended before the sleeve left neutral"
             )

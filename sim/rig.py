@@ -187,7 +187,12 @@ def _metrics(
         ""
         if locked
         else failure_reason(
-            p[L.VARIANT] == L.VAR_UNILATERAL, dspeed, travel, p[L.U_G0], t_end - t_fire
+            p[L.VARIANT] == L.VAR_UNILATERAL,
+            dspeed,
+            travel,
+            p[L.U_G0],
+            t_end - t_fire,
+            p[L.U_G0] + p[L.U_WDC],
         )
     )
     return ShiftMetrics(

@@ -9,7 +9,9 @@ the relative kinetic energy 1/2 J_red dw^2 the spring holds at groove entry. The
 closed forms that bound that share (the driveline's compliance in series with the spring),
 and a sweep of the groove offset (theta_3 - theta_2) against the spring: engaged or not,
 the largest ring deflection and the half shaft's largest dynamic torque after groove entry.
-docs/model.md (unilateral section) quotes these numbers.
+Last, the critical stiffness of ch. 6.3 against the flank contacts' stiffness (k_sr, k_sg):
+which 1st-gear springs still engage, how far the ring turns and how deep the prong presses
+into the ring flank. docs/model.md (unilateral section) quotes these numbers.
 """
 
 from __future__ import annotations
@@ -26,12 +28,19 @@ RPM = 30.0 / math.pi
 SPRINGS_1ST = (1000.0, 10000.0, 13000.0)
 SWEEP_K = (1000.0, 2500.0, 10000.0, 13000.0, 20000.0)
 SWEEP_GROOVE_RAD = (0.0011, 0.003, 0.006, 0.012, 0.025, 0.05)
+CRITICAL_K = (10000.0, 13000.0, 16000.0, 20000.0)
+CONTACT_K = (1e6, 3e6, 1e7)  # model-notes: about 1e6, study 1e5-1e7
 
 
-def _run(k_1st: float, path: tuple[int, ...], extra: dict[str, float] | None = None) -> Result:
+def _run(
+    k_1st: float,
+    path: tuple[int, ...],
+    extra: dict[str, float] | None = None,
+    base: Params | None = None,
+) -> Result:
     """Table 6.1's spring set around k_1st: 1000 the non-optimized one, else the optimized."""
     others = (1000.0, 1000.0) if k_1st == 1000.0 else (4000.0, 2500.0)
-    p = params("optimized").replace(
+    p = params("optimized", base).replace(
         unilateral={"k_rg": [k_1st, *others], **(extra or {})},
         numerics={"sample_period_s": 2e-5},
     )
@@ -113,11 +122,42 @@ def groove_sweep() -> list[str]:
     return lines
 
 
+def critical_stiffness() -> list[str]:
+    """The 2->1 engagement alone, over 1st-gear springs and flank-contact stiffnesses."""
+    lines = []
+    for kc in CONTACT_K:
+        base = Params().replace(synchronizer={"k_sr": kc, "k_sg": kc})
+        cells = []
+        for k in CRITICAL_K:
+            res = _run(k, (2, 1), base=base)
+            m = res.shifts[0]
+            c, t = res.channels, res.channels["t"]
+            w = (t >= m.engage_start_s) & (t <= (m.lock_s if m.engaged else t[-1]))
+            dmax = np.max(c["ring_deflection"][w]) * 1e3
+            # Into the ring flank: the prong's rotation against the ring from first contact
+            # (phase 4) to groove entry (phase 6) or the end.
+            st = c["stage"]
+            i4 = np.where(w & (st == 4))[0]
+            i6 = np.where(w & (st == 6))[0]
+            pen = 0.0
+            if i4.size:
+                j = slice(i4[0], i6[0] if i6.size else int(np.where(w)[0][-1]))
+                rel = np.cumsum((c["w_sleeve"] - c["w_ring1"])[j]) * (t[1] - t[0])
+                pen = float(np.max(rel)) * 1e3
+            verdict = "engages" if m.engaged else "fails"
+            cells.append(f"{k:g}: {verdict} (ring {dmax:.2f}, flank {pen:.2f} mrad)")
+        lines.append(f"k_sr = k_sg = {kc:.0e} | " + " | ".join(cells))
+    return lines
+
+
 def main() -> None:
     for line in energy_table():
         print(line)
     print("collision peak (half shaft, dynamic part, from groove entry), largest ring deflection")
     for line in groove_sweep():
+        print(line)
+    print("critical stiffness (ch. 6.3: 13000 engages, above fails) against the flank contacts")
+    for line in critical_stiffness():
         print(line)
 
 
