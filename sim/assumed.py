@@ -124,10 +124,13 @@ ASSUMED: dict[str, Assumed] = {
         "rad",
         "theta_3 - theta_2: ring deflection at which the prong on the ring flank reaches the "
         "dog-gear chamfer (the ring at rest covers the groove, ch. 3.2). With the chamfer "
-        "below, the groove opens at 2.8 mrad: the largest deflection the 30 rpm 2->1 "
-        "engagement reaches with k_rg = 13000 Nm/rad, the critical stiffness of ch. 6.3 "
-        "(the ring deflects a few mrad only: the half shafts and tyres, in series with the "
-        "springs, take most of the relative kinetic energy)",
+        "below, the groove opens at 2.8 mrad of prong travel against the ring, chosen as the "
+        "deflection a 13000 Nm/rad spring (the critical stiffness of ch. 6.3) reaches in the "
+        "30 rpm 2->1 engagement (the ring deflects a few mrad only: the half shafts and tyres, "
+        "in series with the springs, take most of the relative kinetic energy). The prong's "
+        "~1 mrad press into the ring flank (App. A, k_sr) adds to the deflection, so even "
+        "20000 Nm/rad opens it; 2.2-2.4 mrad would make 13000 the stiffest that engages "
+        "(docs/model.md, unilateral section, says why it is not changed)",
     ),
     "u_dog_chamfer_axial_m": Assumed(
         0.05e-3,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -183,17 +182,23 @@ def failure_reason(
     ring_travel_rad: float,
     opening_rad: float,
     t_s: float,
-    groove_rad: float = math.inf,
+    reached_chamfer: bool = False,
 ) -> str:
     """Say why an engagement that started did not lock up within t_s.
 
     Unilateral: opening_rad is the ring deflection that brings the prong to the dog-gear
-    chamfer, groove_rad the one that brings it past the chamfer into the groove.
+    chamfer, reached_chamfer whether the prong got onto it (phase 5) all the same.
     """
     if unilateral and dspeed_rpm <= 0.0:
         return (
             f"sleeve slower than the dog gear ({dspeed_rpm:+.1f} rpm): the unilateral "
             "Harpoon shift engages only with the sleeve faster (ch. 3.2)"
+        )
+    if unilateral and reached_chamfer:
+        return (
+            f"speed difference too small ({dspeed_rpm:+.1f} rpm) for the spring: the guide "
+            f"ring was pushed {ring_travel_rad * 1e3:.1f} mrad, the prong reached the dog-gear "
+            "chamfer and the springs pushed it back before the groove opened"
         )
     if unilateral and ring_travel_rad < opening_rad:
         return (
@@ -201,14 +206,14 @@ def failure_reason(
             f"{ring_travel_rad * 1e3:.1f} mrad of the {opening_rad * 1e3:.1f} mrad that bring "
             "the prong to the dog-gear chamfer"
         )
-    if unilateral and ring_travel_rad < groove_rad:
-        return (
-            f"speed difference too small ({dspeed_rpm:+.1f} rpm) for the spring: the guide "
-            f"ring was pushed {ring_travel_rad * 1e3:.1f} mrad, the prong reached the dog-gear "
-            f"chamfer and was pushed back before the {groove_rad * 1e3:.1f} mrad that open the "
-            "groove"
-        )
     return f"did not lock up within {t_s:.2f} s of leaving neutral"
+
+
+def reached_stage(channels: dict[str, np.ndarray], stage: int, t0: float, t1: float) -> bool:
+    """Whether the stage channel shows stage (or phase) `stage` within [t0, t1]."""
+    t = channels["t"]
+    m = (t >= t0) & (t <= t1)
+    return bool(np.any(channels["stage"][m] == stage))
 
 
 def engagement_facts(
@@ -233,7 +238,6 @@ def shift_metrics(
     rigid_gain: tuple[float, float, float] = (0.0, 0.0, 0.0),
     unilateral: bool = False,
     opening_rad: float = 0.0,
-    groove_rad: float = math.inf,
 ) -> list[ShiftMetrics]:
     """Split the run into shifts by their phase events and measure each one.
 
@@ -314,7 +318,12 @@ def shift_metrics(
             if engaged
             else (
                 failure_reason(
-                    unilateral, dspeed, travel, opening_rad, t_end_run - t_iv, groove_rad
+                    unilateral,
+                    dspeed,
+                    travel,
+                    opening_rad,
+                    t_end_run - t_iv,
+                    unilateral and reached_stage(channels, 5, t_iv, t_stop),
                 )
                 if "IV" in starts
                 else "the run ended before the sleeve left neutral"

@@ -15,7 +15,14 @@ from collections.abc import Callable
 import numpy as np
 
 from sim import layout as L
-from sim.result import Event, Result, ShiftMetrics, engagement_facts, failure_reason
+from sim.result import (
+    Event,
+    Result,
+    ShiftMetrics,
+    engagement_facts,
+    failure_reason,
+    reached_stage,
+)
 from sim.scenario import Scenario
 from sim.simulate import Plant, SimulationError, record_buffer, recorded_channels
 
@@ -192,7 +199,7 @@ def _metrics(
             travel,
             p[L.U_G0],
             t_end - t_fire,
-            p[L.U_G0] + p[L.U_WDC],
+            reached_stage(ch, 5, t_fire, stop),
         )
     )
     return ShiftMetrics(

@@ -132,7 +132,6 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
         gains,
         unilateral=p[L.VARIANT] == L.VAR_UNILATERAL,
         opening_rad=p[L.U_G0],
-        groove_rad=p[L.U_G0] + p[L.U_WDC],
     )
     return res
 

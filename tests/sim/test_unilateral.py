@@ -82,13 +82,14 @@ def test_multi_shift_path_of_figs_6_4_to_6_8() -> None:
 
 def test_a_prong_pushed_back_off_the_dog_chamfer_is_a_speed_difference_too_small() -> None:
     # With stiffer flank contacts (k_sr, k_sg 3e6) the 30 rpm 2->1 engagement of the
-    # Table 6.1 study pushes a 16000 Nm/rad ring ~2.1 mrad: past the 1.1 mrad that bring
-    # the prong to the dog-gear chamfer, short of the 2.8 mrad that open the groove.
+    # Table 6.1 study brings the prong onto the dog-gear chamfer (phase 5) against a 16000
+    # Nm/rad ring, and the springs push it back before the groove opens.
     base = Params().replace(synchronizer={"k_sr": 3e6, "k_sg": 3e6})
     p = uni.params("optimized", base).replace(unilateral={"k_rg": [16000.0, 4000.0, 2500.0]})
-    res = simulate(Scenario(gears=(2, 1), motor_rpm=uni.MOTOR_RPM, synchronizer="unilateral",
-                            params=p))  # fmt: skip
+    res = simulate(
+        Scenario(gears=(2, 1), motor_rpm=uni.MOTOR_RPM, synchronizer="unilateral", params=p)
+    )
     s = res.shifts[0]
     assert not s.engaged
-    assert "too small" in s.failure and "pushed back" in s.failure
+    assert "too small" in s.failure and "pushed it back" in s.failure
     assert 5 in res.stage_sequence() and 6 not in res.stage_sequence()
