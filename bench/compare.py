@@ -189,13 +189,30 @@ def load(path: Path) -> Recording:
     return rec
 
 
-def plant_of(rec: Recording) -> tuple[str, str]:
-    """Topology and synchronizer the recording names (the thesis rig if it names none)."""
+def _plant_metadata(rec: Recording) -> dict[str, Any]:
     try:
         plant = json.loads(rec.metadata.extra.get("plant", "{}") or "{}")
     except json.JSONDecodeError:
-        plant = {}
+        return {}
+    return plant if isinstance(plant, dict) else {}
+
+
+def plant_of(rec: Recording) -> tuple[str, str]:
+    """Topology and synchronizer the recording names (the thesis rig if it names none)."""
+    plant = _plant_metadata(rec)
     return plant.get("topology", "rig"), plant.get("synchronizer", "unilateral")
+
+
+def alignment_note(rec: Recording) -> str:
+    """What the reader should know when a simulated rig drew its prong alignments at random."""
+    if _plant_metadata(rec).get("alignment") != "random":
+        return ""
+    return (
+        "the recording's simulated plant drew the prong's starting angle at random for every "
+        "firing (plant alignment \"random\", its 'alignment' events); the model starts each "
+        "engagement at the parameters' ring_phase_rad, so engaging times and peaks also "
+        "differ by where the teeth met"
+    )
 
 
 def engagements(rec: Recording, brake_field_current_a: float | None = None) -> list[Engagement]:
@@ -688,8 +705,8 @@ def compare_model(
     topo, sync = plant_of(rec)
     topo, sync = topology or topo, synchronizer or sync
     tests = engagements(rec, brake_field_current_a)
-    note = brake_note(tests, params)
-    out = Comparison("model", [], [], tests, [note] if note else [])
+    notes = [n for n in (brake_note(tests, params), alignment_note(rec)) if n]
+    out = Comparison("model", [], [], tests, notes)
     runs = replay_all(tests, params, topo, sync)
     for i, (e, mr) in enumerate(zip(tests, runs, strict=True)):
         out.models.append(mr.trace)

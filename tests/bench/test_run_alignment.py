@@ -6,8 +6,10 @@ import json
 from pathlib import Path
 
 import bench.rig
+from bench.compare import compare_model, load
 from bench.run import run_sequence
 from recordings import EventKind, read
+from sim import Params
 from tests.bench.test_run_endings import SHORT  # two conditions, 30 and 40 rpm
 
 
@@ -33,9 +35,15 @@ def test_each_firing_records_the_angle_drawn_for_it(tmp_path: Path) -> None:
     assert all(f.t_ns <= d.t_ns for f, d in zip(fired, drawn, strict=True))
     assert len({e.number for e in drawn}) == 2
     assert json.loads(rec.metadata.extra["plant"])["alignment"] == "random"
+    # The model replays at the fixed angle: the comparison says the recording's were drawn.
+    notes = compare_model(load(tmp_path / "random.mcap"), Params()).notes
+    assert any("at random" in n and "ring_phase_rad" in n for n in notes), notes
 
 
 def test_a_fixed_alignment_records_none(tmp_path: Path) -> None:
     rec = read(_run(tmp_path, "fixed"))
     assert not [e for e in rec.events if e.name == "alignment"]
     assert json.loads(rec.metadata.extra["plant"])["alignment"] == "fixed"
+    assert not any(
+        "at random" in n for n in compare_model(load(tmp_path / "fixed.mcap"), Params()).notes
+    )
