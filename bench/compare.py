@@ -203,16 +203,32 @@ def plant_of(rec: Recording) -> tuple[str, str]:
     return plant.get("topology", "rig"), plant.get("synchronizer", "unilateral")
 
 
-def alignment_note(rec: Recording) -> str:
-    """What the reader should know when a simulated rig drew its prong alignments at random."""
-    if _plant_metadata(rec).get("alignment") != "random":
+def alignment_note(rec: Recording, other: Recording | None = None) -> str:
+    """What the reader should know when a simulated rig drew its prong alignments at random.
+
+    Against the model (other None): the model starts at the fixed ring_phase_rad. Against
+    another test: the two met the teeth at different angles.
+    """
+    drew = [r for r in (rec, other) if r is not None and _random_alignment(r)]
+    if not drew:
         return ""
+    if other is not None:
+        return (
+            f"{'both recordings' if len(drew) == 2 else 'one recording'}' simulated plant drew "
+            "the prong's starting angle at random for every firing (plant alignment "
+            '"random"): engaging times and peaks also differ by where the teeth met'
+        )
+    field = "unilateral" if plant_of(rec)[1] == "unilateral" else "synchronizer"
     return (
         "the recording's simulated plant drew the prong's starting angle at random for every "
         "firing (plant alignment \"random\", its 'alignment' events); the model starts each "
-        "engagement at the parameters' ring_phase_rad, so engaging times and peaks also "
-        "differ by where the teeth met"
+        f"engagement at {field}.ring_phase_rad, so engaging times and peaks also differ by "
+        "where the teeth met"
     )
+
+
+def _random_alignment(rec: Recording) -> bool:
+    return _plant_metadata(rec).get("alignment") == "random"
 
 
 def engagements(rec: Recording, brake_field_current_a: float | None = None) -> list[Engagement]:
@@ -724,7 +740,8 @@ def compare_recordings(
     """Test against test: the engagements of two recordings, paired by condition."""
     tests = engagements(rec)
     refs = {e.condition: e for e in engagements(other)}
-    out = Comparison(str(other.path), [], [], [])
+    note = alignment_note(rec, other)
+    out = Comparison(str(other.path), [], [], [], [note] if note else [])
     for e in tests:
         r = refs.get(e.condition)
         if r is None:

@@ -71,7 +71,7 @@ class RigFileError(ValueError):
 class RigSection(FileModel):
     name: str = "rig"
     tick_s: Annotated[float, Field(gt=0, le=0.1)] = 1e-3
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0)] = 0
     pace: bool = False  # virtual clock held to real time (reports deadline misses)
     # The sequencer's loop watchdog (wall-clock stall that trips the run); None: by the
     # clock, 0.5 s on the wall clock or paced, 5 s on unpaced virtual time.

@@ -89,6 +89,11 @@ _SPIN_UP, _WAIT_STABLE, _RELEASE, _SET_DSPEED, _ARM = (
     Step.ARM,
 )
 _DETECT, _HOLD, _COOL_DOWN = Step.DETECT, Step.HOLD, Step.COOL_DOWN
+# How the simulated plant's drawn prong angle is counted, per synchronizer variant.
+_ALIGNMENT_FROM = {
+    "bilateral": "from the target ring's groove centre, within half a tooth pitch either side",
+    "unilateral": "from the leading flank of the ring tooth ahead, within one tooth pitch",
+}
 
 
 # The channels a run records, (name, unit, plant): one value a tick, the simulated plant's
@@ -529,17 +534,18 @@ class Sequencer:
                 out.ring_rad_s * 30.0 / _PI,
                 out.sensor_torque_nm,
             ]
-            if stage != self._last_stage:
-                self._last_stage = stage
-                self._event(EventKind.stage, "stage", str(stage), float(stage))
             drawn = hw.plant.alignments  # plant alignment "random": one per engagement
-            if len(drawn) > self._n_aligned:
+            if len(drawn) > self._n_aligned:  # drawn as the sleeve left neutral: before stage 1
                 for _t, gear, angle in drawn[self._n_aligned :]:
                     self._event(
                         EventKind.info, "alignment", f"{angle:+.4f} rad", angle,
-                        f"gear {gear}: the prong's starting angle the simulated plant drew",
+                        f"gear {gear}: the prong's starting angle the simulated plant drew, "
+                        + _ALIGNMENT_FROM[hw.plant.synchronizer],
                     )  # fmt: skip
                 self._n_aligned = len(drawn)
+            if stage != self._last_stage:
+                self._last_stage = stage
+                self._event(EventKind.stage, "stage", str(stage), float(stage))
         buf = self._buf
         buf.add(t, vals)
         buf.add_block("encoder_counts", counts.t_ns, counts.values)
@@ -720,6 +726,7 @@ class Sequencer:
             assert det is not None
             self._detect(det, self.output_rpm - self.motor_rpm)
             if det.lock_ns is not None:
+                self._check_lock_against_plant()
                 self._set_step(Step.HOLD)
             elif self._elapsed() > s.detect_timeout_s:
                 self._finish_engagement(
@@ -740,6 +747,24 @@ class Sequencer:
                     self._set_step(Step.DONE)
                 else:
                     self._enter(Step.SPIN_UP)
+
+    def _check_lock_against_plant(self) -> None:
+        """On a simulated rig, warn when the detector saw a lock-up the plant does not have.
+
+        The bench judges by what a real rig shows (speeds matched, then held); the simulated
+        plant knows whether the sleeve really locked. A speed difference that dies away with
+        the prong still on the teeth looks like a lock-up to the detector.
+        """
+        hw = self.rig.hardware
+        if hw is None or hw.out.locked:
+            return
+        s = self.steps
+        self._event(
+            EventKind.warning, "lock detection", "not locked", math.nan,
+            f"condition {self.condition.index}: the detector saw lock-up (speeds within "
+            f"{s.lock_tolerance_rpm:g} rpm for {s.lock_confirm_s * 1e3:g} ms) but the simulated "
+            f"plant is not engaged (stage {hw.out.stage}); a real rig's row would say engaged",
+        )  # fmt: skip
 
     def _detect(self, det: EngagementDetector, dspeed_rpm: float) -> None:
         """Feed the detector this tick's readings (the torque's largest |value| from _watch)."""

@@ -180,40 +180,56 @@ def failure_reason(
     unilateral: bool,
     dspeed_rpm: float,
     ring_travel_rad: float,
-    opening_rad: float,
     t_s: float,
-    reached_chamfer: bool = False,
+    phases: frozenset[int] = frozenset(),
+    last_phase: int = 0,
 ) -> str:
     """Say why an engagement that started did not lock up within t_s.
 
-    Unilateral: opening_rad is the ring deflection that brings the prong to the dog-gear
-    chamfer, reached_chamfer whether the prong got onto it (phase 5) all the same.
+    Unilateral: phases are the phases 1-7 the engagement went through, last_phase the one
+    it ended in; they tell where the prong stopped (ch. 4.3).
     """
     if unilateral and dspeed_rpm <= 0.0:
         return (
             f"sleeve slower than the dog gear ({dspeed_rpm:+.1f} rpm): the unilateral "
             "Harpoon shift engages only with the sleeve faster (ch. 3.2)"
         )
-    if unilateral and reached_chamfer:
+    if unilateral and last_phase == 5:
+        return (
+            f"the prong was still on the dog-gear chamfer {t_s:.2f} s after leaving neutral "
+            f"({dspeed_rpm:+.1f} rpm at the start; guide ring pushed {ring_travel_rad * 1e3:.1f} "
+            "mrad)"
+        )
+    if unilateral and 5 in phases:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm) for the spring: the guide "
             f"ring was pushed {ring_travel_rad * 1e3:.1f} mrad, the prong reached the dog-gear "
             "chamfer and the springs pushed it back before the groove opened"
         )
-    if unilateral and ring_travel_rad < opening_rad:
+    if unilateral and 4 in phases:
         return (
-            f"speed difference too small ({dspeed_rpm:+.1f} rpm): the guide ring was pushed "
-            f"{ring_travel_rad * 1e3:.1f} mrad of the {opening_rad * 1e3:.1f} mrad that bring "
-            "the prong to the dog-gear chamfer"
+            f"speed difference too small ({dspeed_rpm:+.1f} rpm): the prong pushed the guide "
+            f"ring {ring_travel_rad * 1e3:.1f} mrad on its springs but never reached the "
+            "dog-gear chamfer"
+        )
+    if unilateral and phases:
+        return (
+            f"speed difference too small ({dspeed_rpm:+.1f} rpm): it died away before the prong "
+            "reached the guide ring's flank (phase 4), with the prong on the ring's face or "
+            "the dog gear's"
         )
     return f"did not lock up within {t_s:.2f} s of leaving neutral"
 
 
-def reached_stage(channels: dict[str, np.ndarray], stage: int, t0: float, t1: float) -> bool:
-    """Whether the stage channel shows stage (or phase) `stage` within [t0, t1]."""
+def phases_reached(
+    channels: dict[str, np.ndarray], t0: float, t1: float
+) -> tuple[frozenset[int], int]:
+    """The stages (phases) the stage channel shows within [t0, t1], and the last of them."""
     t = channels["t"]
-    m = (t >= t0) & (t <= t1)
-    return bool(np.any(channels["stage"][m] == stage))
+    st = channels["stage"][(t >= t0) & (t <= t1)]
+    if not st.size:
+        return frozenset(), 0
+    return frozenset(int(v) for v in np.unique(st)), int(st[-1])
 
 
 def engagement_facts(
@@ -237,7 +253,6 @@ def shift_metrics(
     post_s: float,
     rigid_gain: tuple[float, float, float] = (0.0, 0.0, 0.0),
     unilateral: bool = False,
-    opening_rad: float = 0.0,
 ) -> list[ShiftMetrics]:
     """Split the run into shifts by their phase events and measure each one.
 
@@ -321,9 +336,8 @@ def shift_metrics(
                     unilateral,
                     dspeed,
                     travel,
-                    opening_rad,
                     t_end_run - t_iv,
-                    unilateral and reached_stage(channels, 5, t_iv, t_stop),
+                    *phases_reached(channels, t_iv, t_stop),
                 )
                 if "IV" in starts
                 else "the run ended before the sleeve left neutral"

@@ -21,7 +21,7 @@ from sim.result import (
     ShiftMetrics,
     engagement_facts,
     failure_reason,
-    reached_stage,
+    phases_reached,
 )
 from sim.scenario import Scenario
 from sim.simulate import Plant, SimulationError, record_buffer, recorded_channels
@@ -197,9 +197,8 @@ def _metrics(
             p[L.VARIANT] == L.VAR_UNILATERAL,
             dspeed,
             travel,
-            p[L.U_G0],
             t_end - t_fire,
-            reached_stage(ch, 5, t_fire, stop),
+            *phases_reached(ch, t_fire, stop),
         )
     )
     return ShiftMetrics(

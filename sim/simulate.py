@@ -131,7 +131,6 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
         scenario.params.numerics.post_lock_window_s,
         gains,
         unilateral=p[L.VARIANT] == L.VAR_UNILATERAL,
-        opening_rad=p[L.U_G0],
     )
     return res
 

@@ -90,6 +90,7 @@ def write(tmp_path: Path, text: str) -> Path:
         ),
         ('[rig]\nseed = "7"\n' + GOOD, "rig.seed"),
         ('[plant]\nalignment = "sometimes"\n' + GOOD, "plant.alignment"),
+        ("[rig]\nseed = -1\n" + GOOD, "rig.seed"),
         ('[plant]\nalignment = "random"\n' + GOOD, None),
         ("[calibration]\nrange_v = [0, 5]\n" + GOOD, None),  # integers are numbers
     ],

@@ -20,8 +20,7 @@ def _shift(plant: Plant, to_gear: int, dspeed_rpm: float) -> float:
     """Release, bring the target dog gear dspeed_rpm below the sleeve, engage; the time
     from firing to lock-up (nan if none within 1 s)."""
     plant.command(motor_torque_nm=0.0, shift_force=-1)
-    while plant.outputs().sleeve_travel_m > 0.0:
-        plant.step(1e-3)
+    _to_neutral(plant)
     plant.command(target_gear=to_gear)
     gam = plant.params.powertrain.gear_ratios[to_gear - 1]
     for _ in range(400):
@@ -29,6 +28,16 @@ def _shift(plant: Plant, to_gear: int, dspeed_rpm: float) -> float:
         plant.command(motor_speed_rpm=w_goal)
         plant.step(1e-3)
     plant.command(motor_torque_nm=0.0, shift_force=1)
+    return _time_to_lock(plant)
+
+
+def _to_neutral(plant: Plant) -> None:
+    while plant.outputs().sleeve_travel_m > 0.0:
+        plant.step(1e-3)
+
+
+def _time_to_lock(plant: Plant) -> float:
+    """Step until the plant locks; the time that took (nan if not within 1 s)."""
     t_fire = plant.t_s
     for _ in range(1000):
         if plant.step(1e-3).locked:
@@ -87,17 +96,33 @@ def test_random_alignment_scatters_the_engaging_time() -> None:
     assert max(times) - min(times) > 0.1
 
 
-def test_unilateral_draws_from_the_ring_tooths_leading_flank() -> None:
-    plant = Plant(Params(), gear=1, motor_rpm=500.0, topology="rig", synchronizer="unilateral",
-                  alignment="random", alignment_seed=5)  # fmt: skip
+def _fire_on_rig(plant: Plant, dspeed_rpm: float) -> float:
+    """Release, run the drive dspeed_rpm below the coasting output side, fire: the time
+    from firing to lock-up (nan if none within 1 s)."""
     plant.command(shift_force=-1)
-    while plant.outputs().sleeve_travel_m > 0.0:
+    _to_neutral(plant)
+    for _ in range(300):
+        plant.command(motor_speed_rpm=plant.outputs().sleeve_rad_s / RPM - dspeed_rpm)
         plant.step(1e-3)
     plant.command(shift_force=1)
-    plant.step(1e-3)
+    return _time_to_lock(plant)
+
+
+def _rig_plant(alignment: str = "fixed", seed: int = 0, params: Params | None = None) -> Plant:
+    return Plant(params or Params(), gear=1, motor_rpm=500.0, topology="rig",
+                 synchronizer="unilateral", alignment=alignment, alignment_seed=seed)  # fmt: skip
+
+
+def test_unilateral_draws_from_the_ring_tooths_leading_flank() -> None:
+    plant = _rig_plant("random", seed=5)
+    t_random = _fire_on_rig(plant, 35.0)
     ((_, gear, angle),) = plant.alignments
     assert gear == 1
     assert 0.0 <= angle < Params().synchronizer.pitch_rad
+    # The drawn angle is the unilateral ring_phase_rad convention: the same engagement.
+    fixed = _rig_plant(params=Params().replace(unilateral={"ring_phase_rad": angle}))
+    assert math.isfinite(t_random)
+    assert _fire_on_rig(fixed, 35.0) == pytest.approx(t_random, abs=1e-9)
 
 
 def test_an_unknown_alignment_is_refused() -> None:

@@ -93,3 +93,16 @@ def test_a_prong_pushed_back_off_the_dog_chamfer_is_a_speed_difference_too_small
     assert not s.engaged
     assert "too small" in s.failure and "pushed it back" in s.failure
     assert 5 in res.stage_sequence() and 6 not in res.stage_sequence()
+
+
+def test_a_speed_difference_that_dies_away_before_the_ring_flank_says_so() -> None:
+    # On the rig at 10 rpm with the light brake, a prong that starts far from the ring's
+    # flank slides on the dog gear's face while drag closes the difference: it never
+    # pushes the ring (phase 4).
+    prm = Params().replace(control={"dspeed_rpm": 10.0}, unilateral={"ring_phase_rad": 0.278})
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", motor_rpm=500.0,
+                            params=prm.replace(rig={"brake_field_current_a": 0.05})))  # fmt: skip
+    s = res.shifts[0]
+    assert not s.engaged
+    assert "died away before the prong reached the guide ring's flank" in s.failure
+    assert 4 not in res.stage_sequence()

@@ -111,31 +111,38 @@ def _alignment(results: dict[Row, ShiftMetrics]) -> list[str]:
         "(`ring_phase_rad`); each of the thesis's runs had its own, which it does not give.",
         f"Here every row is run {steps} times, the target gear's starting angle stepped over one",
         "tooth pitch (`tests.validation.tables.alignment_span`). The engaging time sweeps a",
-        "sawtooth in the angle: a thesis time inside the span is one some alignment gives, so",
-        "these times cannot tell the alignment's share from the physics'. A thesis peak that no",
-        f"angle brings within {PEAK_TOL:.0%} is a miss of the physics.",
+        "sawtooth in the angle, and one pitch at 10 rpm takes about 0.75 s, so nearly any",
+        "thesis time lies inside the span: these times cannot tell the alignment's share from",
+        "the physics'. The peak is not continuous in the angle (a different contact path), so",
+        f"it is checked angle by angle; a thesis peak that no angle brings within {PEAK_TOL:.0%}",
+        "is a miss of the physics. The last column counts the angles at which one run meets",
+        "both tolerances.",
         "",
         "| table | shift | k_rg | t_eng thesis (s) | model, fitted | shortest | longest |"
-        " thesis time reached | peak thesis (Nm) | model peaks | within 25% for some angle |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        f" thesis time reached | peak thesis (Nm) | model peaks | peak within {PEAK_TOL:.0%}"
+        " at some angle | angles with both within |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    n_time = n_peak = 0
+    n_time = n_peak = n_both = 0
     for row in ROWS:
         sp = alignment_span(row)
         t_ok, p_ok = sp.holds_time(row.time_s), sp.peak_reachable(row.peak, PEAK_TOL)
+        both = sp.angles_within(row)
         n_time += t_ok
         n_peak += p_ok
+        n_both += both > 0
         lines.append(
             f"| {row.table} | {row.gears[0]}->{row.gears[1]} | {row.k_rg:g} | {row.time_s:.4f} | "
             f"{results[row].engaging_time_s:.4f} | {sp.t_min:.4f} | {sp.t_max:.4f} | "
             f"{'yes' if t_ok else 'no'} | {row.peak:.2f} | {sp.peak_min:.2f}-{sp.peak_max:.2f} | "
-            f"{'yes' if p_ok else 'no'} |"
+            f"{'yes' if p_ok else 'no'} | {both} of {sp.steps} |"
         )
     every = all(alignment_span(r).engaged == steps for r in ROWS)
     lines += [
         "",
-        f"The thesis's engaging time is reached in {n_time} of {len(ROWS)} rows and its torque "
-        f"peak within {PEAK_TOL:.0%} in {n_peak}; "
+        f"The thesis's engaging time lies within the model's span in {n_time} of {len(ROWS)} "
+        f"rows, its torque peak is within {PEAK_TOL:.0%} at some angle in {n_peak}, and both "
+        f"are within their tolerances at one angle in {n_both}; "
         + ("every angle engages." if every else "not every angle engages."),
     ]
     return lines

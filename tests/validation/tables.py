@@ -138,29 +138,55 @@ class Span:
     The fitted model starts every engagement into a gear at one angle (ring_phase_rad);
     the thesis's runs each had their own, unstated. Over one tooth pitch of starting
     angles the engaging time sweeps a sawtooth, so a thesis time inside [t_min, t_max] is
-    one some alignment gives; a torque peak outside [peak_min, peak_max] is one no
-    alignment gives.
+    one some alignment gives. The peak is not continuous in the angle: it is checked angle
+    by angle.
     """
 
-    t_min: float
-    t_max: float
-    peak_min: float
-    peak_max: float
-    engaged: int  # of ALIGNMENT_STEPS starting angles
-    steps: int
+    times: tuple[float, ...]  # engaging time at each starting angle that engaged
+    peaks: tuple[float, ...]  # torque peak at the same angles
+    steps: int  # starting angles tried
+
+    @property
+    def engaged(self) -> int:
+        return len(self.times)
+
+    @property
+    def t_min(self) -> float:
+        return min(self.times, default=math.nan)
+
+    @property
+    def t_max(self) -> float:
+        return max(self.times, default=math.nan)
+
+    @property
+    def peak_min(self) -> float:
+        return min(self.peaks, default=math.nan)
+
+    @property
+    def peak_max(self) -> float:
+        return max(self.peaks, default=math.nan)
 
     def holds_time(self, t: float) -> bool:
-        """The thesis's time t is one some starting angle gives."""
+        """The thesis's time t lies between the shortest and longest engagement."""
         return self.t_min <= t <= self.t_max
 
     def peak_reachable(self, peak: float, tol: float) -> bool:
         """Some starting angle puts the torque peak within tol of the thesis's."""
-        return self.peak_min <= peak * (1.0 + tol) and self.peak_max >= peak * (1.0 - tol)
+        return any(within(p, peak, tol) for p in self.peaks)
+
+    def angles_within(self, row: Row) -> int:
+        """Starting angles at which both the torque peak and the engaging time are within
+        the tolerances of the row."""
+        return sum(
+            within(p, row.peak, PEAK_TOL) and within(t, row.time_s, TIME_TOL)
+            for t, p in zip(self.times, self.peaks, strict=True)
+        )
 
 
 @cache
 def alignment_span(row: Row, steps: int = ALIGNMENT_STEPS) -> Span:
-    """The row run with the target gear's starting angle stepped over one tooth pitch."""
+    """The row run with the target gear's starting angle stepped over one tooth pitch, the
+    other values as in force (Params())."""
     base = Params()
     sy = base.synchronizer
     gear = row.gears[1]
@@ -172,12 +198,4 @@ def alignment_span(row: Row, steps: int = ALIGNMENT_STEPS) -> Span:
         if m.engaged:
             times.append(m.engaging_time_s)
             peaks.append(m.torque_peak_nm)
-    nan = math.nan
-    return Span(
-        min(times, default=nan),
-        max(times, default=nan),
-        min(peaks, default=nan),
-        max(peaks, default=nan),
-        len(times),
-        steps,
-    )
+    return Span(tuple(times), tuple(peaks), steps)

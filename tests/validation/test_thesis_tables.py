@@ -80,3 +80,13 @@ def test_every_thesis_torque_peak_is_within_tolerance_at_some_alignment() -> Non
         if not alignment_span(row).peak_reachable(row.peak, PEAK_TOL)
     ]
     assert not missed
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="not met: no alignment meets both tolerances in Table 9.3's 2->1 at 3000 Nm/rad "
+    "(peak 17.5 Nm at most angles) nor in Table 9.5's 2500 row",
+)
+def test_every_row_meets_both_tolerances_at_some_alignment() -> None:
+    missed = [(r.table, r.gears, r.k_rg) for r in ROWS if not alignment_span(r).angles_within(r)]
+    assert not missed
