@@ -526,23 +526,12 @@ def run_sequence(
             for listen in listeners:
                 listen(sample)
 
-        def emit_sim(sample: Sample) -> None:
-            # A simulated rig's plant knows whether a detected lock-up was real: say so now.
-            if isinstance(sample, Event) and sample.name == "lock detection":
-                notify(f"warning: {sample.detail}")
-            emit(sample)
-
         sq = Sequencer(
             the_rig,
             seq,
             conditions=conditions,
-            emit=(
-                emit_sim
-                if the_rig.hardware is not None
-                else emit
-                if len(listeners) > 1
-                else (listeners[0] if listeners else None)
-            ),
+            emit=emit if len(listeners) > 1 else (listeners[0] if listeners else None),
+            notify=notify,
             on_row=row_out,
             on_tick=on_tick,
             watchdog_s=watchdog_s,

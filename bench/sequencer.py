@@ -222,6 +222,7 @@ class Sequencer:
         on_row: Callable[[ResultRow], None] | None = None,
         on_tick: Callable[[Sequencer], None] | None = None,
         watchdog_s: float | None = None,
+        notify: Callable[[str], None] | None = None,
     ) -> None:
         self.rig = rig
         self.seq = sequence
@@ -231,6 +232,7 @@ class Sequencer:
         self._emit_fn = emit
         self._on_row = on_row
         self._on_tick = on_tick
+        self._notify = notify  # a line for the operator now (the recording has it as well)
         self.clock = rig.clock
         if watchdog_s is None:  # the rig file's, else by the clock
             watchdog_s = rig.config.rig.loop_watchdog_s
@@ -759,12 +761,17 @@ class Sequencer:
         if hw is None or hw.out.locked:
             return
         s = self.steps
-        self._event(
-            EventKind.warning, "lock detection", "not locked", math.nan,
+        detail = (
             f"condition {self.condition.index}: the detector saw lock-up (speeds within "
             f"{s.lock_tolerance_rpm:g} rpm for {s.lock_confirm_s * 1e3:g} ms) but the simulated "
-            f"plant is not engaged (stage {hw.out.stage}); a real rig's row would say engaged",
-        )  # fmt: skip
+            f"plant is not engaged (stage {hw.out.stage}); a real rig's row would say engaged"
+        )
+        self._event(EventKind.warning, "lock detection", "not locked", math.nan, detail)
+        if self._notify is not None:
+            try:  # a line on a terminal that has gone must not stop the control loop
+                self._notify(f"warning: {detail}")
+            except Exception:
+                pass
 
     def _detect(self, det: EngagementDetector, dspeed_rpm: float) -> None:
         """Feed the detector this tick's readings (the torque's largest |value| from _watch)."""
