@@ -127,7 +127,7 @@ def _alignment(results: dict[Row, ShiftMetrics]) -> list[str]:
     for row in ROWS:
         sp = alignment_span(row)
         t_ok, p_ok = sp.holds_time(row.time_s), sp.peak_reachable(row.peak, PEAK_TOL)
-        both = sp.angles_within(row)
+        both = sp.angles_within(row.peak, row.time_s)
         n_time += t_ok
         n_peak += p_ok
         n_both += both > 0
@@ -181,7 +181,38 @@ def _unilateral() -> list[str]:
         "| ordering the thesis reports | model |",
         "|---|---|",
         *[f"| {o.name} | {'holds' if o.holds() else 'does not hold'} |" for o in uni.ORDERINGS],
+        "",
+        *_unilateral_alignment(),
     ]
+    return lines
+
+
+def _unilateral_alignment() -> list[str]:
+    """The multi-shift again, the prong's starting angle stepped over one pitch."""
+    steps = next(iter(uni.alignment_spans("optimized").values())).steps
+    lines = [
+        "### Over the prong alignment",
+        "",
+        f"The multi-shift run {steps} times per spring set, the prong's starting angle",
+        "(`unilateral.ring_phase_rad`, every gear) stepped over one tooth pitch",
+        "(`tests.validation.unilateral.alignment_spans`); thesis times from Table 6.1, peaks",
+        "from Table 6.2 (- where the table has none).",
+        "",
+        "| shift | springs | engaged | t_eng thesis (s) | shortest | longest | reached |"
+        f" peak thesis (Nm) | model peaks | within {PEAK_TOL:.0%} at some angle |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for springs in uni.SPRINGS:
+        for shift, sp in uni.alignment_spans(springs).items():
+            t, pk = uni.thesis_time_and_peak(shift, springs)
+            reached = "-" if math.isnan(t) else ("yes" if sp.holds_time(t) else "no")
+            near = "-" if math.isnan(pk) else ("yes" if sp.peak_reachable(pk, PEAK_TOL) else "no")
+            lines.append(
+                f"| {shift[0]}->{shift[1]} | {springs} | {sp.engaged} of {sp.steps} | "
+                f"{'-' if math.isnan(t) else f'{t:.4f}'} | {sp.t_min:.4f} | {sp.t_max:.4f} | "
+                f"{reached} | {'-' if math.isnan(pk) else f'{pk:.2f}'} | "
+                f"{sp.peak_min:.2f}-{sp.peak_max:.2f} | {near} |"
+            )
     return lines
 
 

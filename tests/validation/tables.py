@@ -174,11 +174,11 @@ class Span:
         """Some starting angle puts the torque peak within tol of the thesis's."""
         return any(within(p, peak, tol) for p in self.peaks)
 
-    def angles_within(self, row: Row) -> int:
+    def angles_within(self, peak: float, time_s: float) -> int:
         """Starting angles at which both the torque peak and the engaging time are within
-        the tolerances of the row."""
+        PEAK_TOL / TIME_TOL of these."""
         return sum(
-            within(p, row.peak, PEAK_TOL) and within(t, row.time_s, TIME_TOL)
+            within(p, peak, PEAK_TOL) and within(t, time_s, TIME_TOL)
             for t, p in zip(self.times, self.peaks, strict=True)
         )
 

@@ -88,5 +88,9 @@ def test_every_thesis_torque_peak_is_within_tolerance_at_some_alignment() -> Non
     "(peak 17.5 Nm at most angles) nor in Table 9.5's 2500 row",
 )
 def test_every_row_meets_both_tolerances_at_some_alignment() -> None:
-    missed = [(r.table, r.gears, r.k_rg) for r in ROWS if not alignment_span(r).angles_within(r)]
+    missed = [
+        (r.table, r.gears, r.k_rg)
+        for r in ROWS
+        if not alignment_span(r).angles_within(r.peak, r.time_s)
+    ]
     assert not missed

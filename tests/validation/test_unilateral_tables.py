@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from tests.validation import unilateral as uni
 from tests.validation.unilateral import ORDERINGS, ROWS, model_value, run_path, tolerance
 
 # The thesis's optimized springs cut the engagement peak and jerk 3-9x; the model's
@@ -74,3 +75,26 @@ def test_thesis_ordering(ordering) -> None:  # type: ignore[no-untyped-def]
 def test_row_list_is_the_thesis_tables() -> None:
     assert sum(r.table == "6.1" for r in ROWS) == 12
     assert sum(r.table == "6.2" for r in ROWS) == 16
+
+
+def test_every_starting_angle_engages_with_either_spring_set() -> None:
+    for springs in uni.SPRINGS:
+        spans = uni.alignment_spans(springs)
+        assert set(spans) == {(1, 2), (2, 3), (3, 2), (2, 1)}
+        for shift, span in spans.items():
+            assert span.engaged == span.steps, (springs, shift)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="not met: at 30 rpm the longest unilateral engagement is ~0.30 s (one pitch and "
+    "the travel); Table 6.1's are 0.27-0.41 s",
+)
+def test_every_table_6_1_time_is_one_some_alignment_gives() -> None:
+    missed = []
+    for springs in uni.SPRINGS:
+        for shift, span in uni.alignment_spans(springs).items():
+            t, _ = uni.thesis_time_and_peak(shift, springs)
+            if t == t and not span.holds_time(t):
+                missed.append((springs, shift))
+    assert not missed

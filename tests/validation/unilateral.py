@@ -16,7 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 
+import numpy as np
+
 from sim import Params, Scenario, ShiftMetrics, simulate
+from tests.validation.tables import ALIGNMENT_STEPS, Span
 
 PATH = (1, 2, 3, 2, 1)
 SPRINGS = {"non-optimized": (1000.0, 1000.0, 1000.0), "optimized": (10000.0, 4000.0, 2500.0)}
@@ -79,6 +82,38 @@ def run_path(springs: str) -> tuple[ShiftMetrics, ...]:
         Scenario(gears=PATH, motor_rpm=MOTOR_RPM, synchronizer="unilateral", params=params(springs))
     )
     return tuple(res.shifts)
+
+
+@cache
+def alignment_spans(springs: str, steps: int = ALIGNMENT_STEPS) -> dict[tuple[int, int], Span]:
+    """Each shift of the multi-shift with the prong's starting angle (unilateral
+    ring_phase_rad, every gear) stepped over one tooth pitch: its engaging times and peaks."""
+    pitch = Params().synchronizer.pitch_rad
+    times: dict[tuple[int, int], list[float]] = {}
+    peaks: dict[tuple[int, int], list[float]] = {}
+    for a in np.linspace(0.0, pitch, steps, endpoint=False):
+        p = params(springs).replace(unilateral={"ring_phase_rad": float(a)})
+        res = simulate(
+            Scenario(gears=PATH, motor_rpm=MOTOR_RPM, synchronizer="unilateral", params=p)
+        )
+        for s in res.shifts:
+            key = (s.from_gear, s.to_gear)
+            times.setdefault(key, [])
+            peaks.setdefault(key, [])
+            if s.engaged:
+                times[key].append(s.engaging_time_s)
+                peaks[key].append(s.torque_peak_nm)
+    return {k: Span(tuple(times[k]), tuple(peaks[k]), steps) for k in times}
+
+
+def thesis_time_and_peak(shift: tuple[int, int], springs: str) -> tuple[float, float]:
+    """Table 6.1's engaging time (s) and Table 6.2's torque peak (Nm) for a shift (nan where
+    the table has none)."""
+    opt = springs == "optimized"
+    t61, t62 = _T61.get(shift), _T62.get(shift)
+    time_s = (t61[1] if opt else t61[0]) / 1e3 if t61 else float("nan")
+    peak = (t62[3] if opt else t62[2]) if t62 else float("nan")
+    return time_s, peak
 
 
 def model_value(row: Row) -> float:
