@@ -213,9 +213,13 @@ def alignment_note(rec: Recording, other: Recording | None = None) -> str:
     if not drew:
         return ""
     if other is not None:
+        who = (
+            "both recordings' simulated plants drew"
+            if len(drew) == 2
+            else f"the {'test' if drew[0] is rec else 'reference'} recording's simulated plant drew"
+        )
         return (
-            f"{'both recordings' if len(drew) == 2 else 'one recording'}' simulated plant drew "
-            "the prong's starting angle at random for every firing (plant alignment "
+            f"{who} the prong's starting angle at random for every firing (plant alignment "
             '"random"): engaging times and peaks also differ by where the teeth met'
         )
     field = "unilateral" if plant_of(rec)[1] == "unilateral" else "synchronizer"

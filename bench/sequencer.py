@@ -728,7 +728,6 @@ class Sequencer:
             assert det is not None
             self._detect(det, self.output_rpm - self.motor_rpm)
             if det.lock_ns is not None:
-                self._check_lock_against_plant()
                 self._set_step(Step.HOLD)
             elif self._elapsed() > s.detect_timeout_s:
                 self._finish_engagement(
@@ -750,9 +749,10 @@ class Sequencer:
                 else:
                     self._enter(Step.SPIN_UP)
 
-    def _check_lock_against_plant(self) -> None:
-        """On a simulated rig, warn when the detector saw a lock-up the plant does not have.
+    def _check_lock_against_plant(self, det: Detection) -> None:
+        """On a simulated rig, warn when a detected lock-up is one the plant does not have.
 
+        Called as the bench takes an engagement as done (the end of HOLD, or a recovery's).
         The bench judges by what a real rig shows (speeds matched, then held); the simulated
         plant knows whether the sleeve really locked. A speed difference that dies away with
         the prong still on the teeth looks like a lock-up to the detector.
@@ -761,10 +761,13 @@ class Sequencer:
         if hw is None or hw.out.locked:
             return
         s = self.steps
+        what = "a recovery" if self._recovering else f"condition {self.condition.index}"
+        after_s = (self.t_ns - det.lock_ns) / NS if det.lock_ns is not None else math.nan
         detail = (
-            f"condition {self.condition.index}: the detector saw lock-up (speeds within "
-            f"{s.lock_tolerance_rpm:g} rpm for {s.lock_confirm_s * 1e3:g} ms) but the simulated "
-            f"plant is not engaged (stage {hw.out.stage}); a real rig's row would say engaged"
+            f"{what}: the detector saw lock-up (speeds within {s.lock_tolerance_rpm:g} rpm "
+            f"for {s.lock_confirm_s * 1e3:g} ms) but the simulated plant is not engaged "
+            f"(stage {hw.out.stage}) {after_s:.2f} s after; the bench takes it as "
+            "engaged, as it would on a real rig"
         )
         self._event(EventKind.warning, "lock detection", "not locked", math.nan, detail)
         if self._notify is not None:
@@ -797,6 +800,8 @@ class Sequencer:
         return ""
 
     def _finish_engagement(self, det: Detection | None, failure: str) -> None:
+        if det is not None and det.engaged:
+            self._check_lock_against_plant(det)
         if self._recovering:
             self._recovering = False
             if det is None or not det.engaged:

@@ -183,36 +183,48 @@ def failure_reason(
     t_s: float,
     phases: frozenset[int] = frozenset(),
     last_phase: int = 0,
+    dspeed_end_rpm: float = 0.0,
 ) -> str:
     """Say why an engagement that started did not lock up within t_s.
 
     Unilateral: phases are the phases 1-7 the engagement went through, last_phase the one
-    it ended in; they tell where the prong stopped (ch. 4.3).
+    it ended in; they tell where the prong stopped (ch. 4.3). dspeed_end_rpm, the speed
+    difference at the end, tells whether it had run out or the time had.
     """
     if unilateral and dspeed_rpm <= 0.0:
         return (
             f"sleeve slower than the dog gear ({dspeed_rpm:+.1f} rpm): the unilateral "
             "Harpoon shift engages only with the sleeve faster (ch. 3.2)"
         )
-    if unilateral and last_phase == 5:
+    moved = phases - {0}
+    if unilateral and not moved:
+        return f"the sleeve did not leave neutral within {t_s:.2f} s"
+    if unilateral and last_phase in (5, 6):
+        where = "on the dog-gear chamfer" if last_phase == 5 else "in the dog-gear groove"
         return (
-            f"the prong was still on the dog-gear chamfer {t_s:.2f} s after leaving neutral "
-            f"({dspeed_rpm:+.1f} rpm at the start; guide ring pushed {ring_travel_rad * 1e3:.1f} "
-            "mrad)"
+            f"not locked up within {t_s:.2f} s: the prong was still {where} "
+            f"({dspeed_end_rpm:+.1f} rpm left of {dspeed_rpm:+.1f}; guide ring pushed "
+            f"{ring_travel_rad * 1e3:.1f} mrad)"
         )
-    if unilateral and 5 in phases:
+    spent = abs(dspeed_end_rpm) < max(1.0, 0.2 * abs(dspeed_rpm))
+    if unilateral and not spent:
+        return (
+            f"not locked up within {t_s:.2f} s: phase {last_phase} at the end, "
+            f"{dspeed_end_rpm:+.1f} rpm left of {dspeed_rpm:+.1f}"
+        )
+    if unilateral and 5 in moved:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm) for the spring: the guide "
             f"ring was pushed {ring_travel_rad * 1e3:.1f} mrad, the prong reached the dog-gear "
             "chamfer and the springs pushed it back before the groove opened"
         )
-    if unilateral and 4 in phases:
+    if unilateral and 4 in moved:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm): the prong pushed the guide "
             f"ring {ring_travel_rad * 1e3:.1f} mrad on its springs but never reached the "
             "dog-gear chamfer"
         )
-    if unilateral and phases:
+    if unilateral:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm): it died away before the prong "
             "reached the guide ring's flank (phase 4), with the prong on the ring's face or "
@@ -230,6 +242,15 @@ def phases_reached(
     if not st.size:
         return frozenset(), 0
     return frozenset(int(v) for v in np.unique(st)), int(st[-1])
+
+
+def dspeed_at(channels: dict[str, np.ndarray], gear: int, t_s: float) -> float:
+    """Sleeve minus dog-gear speed (rpm) at the last sample at or before t_s."""
+    t = channels["t"]
+    if not t.size or not np.isfinite(t_s):
+        return float("nan")
+    i = max(0, min(int(np.searchsorted(t, t_s, side="right")) - 1, t.size - 1))
+    return float((channels["w_sleeve"][i] - channels[f"w_dog{gear}"][i]) * 30.0 / np.pi)
 
 
 def engagement_facts(
@@ -338,6 +359,7 @@ def shift_metrics(
                     travel,
                     t_end_run - t_iv,
                     *phases_reached(channels, t_iv, t_stop),
+                    dspeed_at(channels, gears[k + 1], t_stop),
                 )
                 if "IV" in starts
                 else "the run ended before the sleeve left neutral"

@@ -19,6 +19,7 @@ from sim.result import (
     Event,
     Result,
     ShiftMetrics,
+    dspeed_at,
     engagement_facts,
     failure_reason,
     phases_reached,
@@ -199,6 +200,7 @@ def _metrics(
             travel,
             t_end - t_fire,
             *phases_reached(ch, t_fire, stop),
+            dspeed_at(ch, 1, stop),
         )
     )
     return ShiftMetrics(

@@ -35,13 +35,20 @@ def test_each_firing_records_the_angle_drawn_for_it(tmp_path: Path) -> None:
     # Each angle is drawn when the valve's force reaches the sleeve, after the fire step.
     assert all(f.t_ns <= d.t_ns for f, d in zip(fired, drawn, strict=True))
     assert len({e.number for e in drawn}) == 2
+    # Each comes just before the stage it starts, at the same tick.
+    for d in drawn:
+        after = rec.events[rec.events.index(d) + 1]
+        assert (after.kind, after.value, after.t_ns) == (EventKind.stage, "1", d.t_ns)
+    assert "leading flank" in drawn[0].detail  # the unilateral convention, said
+    # Both engagements really locked: the simulated plant agrees with the detector.
+    assert not [e for e in rec.events if e.name == "lock detection"]
     assert json.loads(rec.metadata.extra["plant"])["alignment"] == "random"
     # The model replays at the fixed angle: the comparison says the recording's were drawn.
     notes = compare_model(load(tmp_path / "random.mcap"), Params()).notes
     assert any("at random" in n and "unilateral.ring_phase_rad" in n for n in notes), notes
     fixed = _run(tmp_path / "other", "fixed")
     pair = compare_recordings(load(tmp_path / "random.mcap"), load(fixed)).notes
-    assert any("one recording' simulated plant drew" in n for n in pair), pair
+    assert any("the test recording's simulated plant drew" in n for n in pair), pair
 
 
 def test_a_fixed_alignment_records_none(tmp_path: Path) -> None:

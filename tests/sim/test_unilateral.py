@@ -46,7 +46,27 @@ def test_unilateral_refuses_a_speed_difference_too_small_for_the_spring() -> Non
     s = res.shifts[0]
     assert not s.engaged
     assert s.dspeed_rpm > 0.0
-    assert "too small" in s.failure
+    assert "too small" in s.failure and "never reached the dog-gear chamfer" in s.failure
+    assert 4 in res.stage_sequence() and 5 not in res.stage_sequence()
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        # Cut short with most of the difference left: the time ran out, not the difference.
+        ({"engage_timeout_s": 0.1}, "not locked up within 0.10 s: phase 3 at the end"),
+        # The valve slower than the time allowed: the sleeve never moved.
+        ({"valve_delay_s": 0.5, "engage_timeout_s": 0.3}, "did not leave neutral within 0.30 s"),
+    ],
+)
+def test_an_engagement_cut_short_says_the_time_ran_out(extra: dict, says: str) -> None:  # type: ignore[type-arg]
+    prm = Params().replace(control={"dspeed_rpm": 35.0})
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", direction="sleeve-faster",
+                            motor_rpm=500.0, params=prm, **extra))  # fmt: skip
+    s = res.shifts[0]
+    assert not s.engaged
+    assert says in s.failure, s.failure
+    assert "too small" not in s.failure
 
 
 @pytest.mark.parametrize("direction", ["sleeve-faster", "sleeve-slower"])

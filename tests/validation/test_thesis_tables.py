@@ -82,15 +82,15 @@ def test_every_thesis_torque_peak_is_within_tolerance_at_some_alignment() -> Non
     assert not missed
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not met: no alignment meets both tolerances in Table 9.3's 2->1 at 3000 Nm/rad "
-    "(peak 17.5 Nm at most angles) nor in Table 9.5's 2500 row",
-)
-def test_every_row_meets_both_tolerances_at_some_alignment() -> None:
-    missed = [
+def test_rows_meet_both_tolerances_at_some_alignment_but_the_two_known() -> None:
+    # Table 9.5's 2500 Nm/rad peak is out of reach at every angle (65-74 Nm against 24).
+    # Table 9.3's 2->1 at 3000 sits on the edge: its peak is 17.51-17.58 Nm at most angles
+    # against the band's 17.57, so it may go either way; every other row must meet both
+    # tolerances at some angle (docs/validation.md).
+    missed = {
         (r.table, r.gears, r.k_rg)
         for r in ROWS
         if not alignment_span(r).angles_within(r.peak, r.time_s)
-    ]
-    assert not missed
+    }
+    assert ("9.5", (2, 1), 2500.0) in missed
+    assert missed <= {("9.5", (2, 1), 2500.0), ("9.3", (2, 1), 3000.0)}
