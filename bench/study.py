@@ -42,6 +42,7 @@ SHIPPED = (
     "torque-profile",
     "sobol-bilateral",
     "prong-alignment",
+    "prong-alignment-rig",
 )
 GRID_LIMIT = 1_000_000
 
