@@ -25,6 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from bench.signals import ChannelBuffer
 from drivers.base import ValveState
 from drivers.errors import DeviceError
 from recordings import Event, EventKind, ResultRow, RunState, RunStatus, Sample
+
+if TYPE_CHECKING:
+    from sim.simulate import Plant
 
 _VALVE_CODE: dict[ValveState | None, float] = {
     ValveState.ENGAGE: 1.0,
@@ -536,17 +540,9 @@ class Sequencer:
                 out.ring_rad_s * 30.0 / _PI,
                 out.sensor_torque_nm,
             ]
-            drawn = hw.plant.alignments  # plant alignment "random": one per engagement
-            if len(drawn) > self._n_aligned:  # drawn as the sleeve left neutral: before stage 1
-                for _t, gear, angle in drawn[self._n_aligned :]:
-                    self._event(
-                        EventKind.info, "alignment", f"{angle:+.4f} rad", angle,
-                        f"gear {gear}: the prong's starting angle the simulated plant drew, "
-                        + _ALIGNMENT_FROM[hw.plant.synchronizer],
-                    )  # fmt: skip
-                self._n_aligned = len(drawn)
             if stage != self._last_stage:
                 self._last_stage = stage
+                self._record_alignments(hw.plant)  # drawn as the sleeve left neutral
                 self._event(EventKind.stage, "stage", str(stage), float(stage))
         buf = self._buf
         buf.add(t, vals)
@@ -748,6 +744,19 @@ class Sequencer:
                     self._set_step(Step.DONE)
                 else:
                     self._enter(Step.SPIN_UP)
+
+    def _record_alignments(self, plant: Plant) -> None:
+        """Record the starting angles the simulated plant has drawn since the last call
+        (plant alignment "random": one per engagement, drawn as the sleeve leaves neutral,
+        so the stage it starts follows)."""
+        drawn = plant.alignments
+        for _t, gear, angle in drawn[self._n_aligned :]:
+            self._event(
+                EventKind.info, "alignment", f"{angle:+.4f} rad", angle,
+                f"gear {gear}: the prong's starting angle the simulated plant drew, "
+                + _ALIGNMENT_FROM[plant.synchronizer],
+            )  # fmt: skip
+        self._n_aligned = len(drawn)
 
     def _check_lock_against_plant(self, det: Detection) -> None:
         """On a simulated rig, warn when a detected lock-up is one the plant does not have.

@@ -191,15 +191,17 @@ def failure_reason(
     it ended in; they tell where the prong stopped (ch. 4.3). dspeed_end_rpm, the speed
     difference at the end, tells whether it had run out or the time had.
     """
-    if unilateral and dspeed_rpm <= 0.0:
+    if not unilateral:
+        return f"did not lock up within {t_s:.2f} s of leaving neutral"
+    if dspeed_rpm <= 0.0:
         return (
             f"sleeve slower than the dog gear ({dspeed_rpm:+.1f} rpm): the unilateral "
             "Harpoon shift engages only with the sleeve faster (ch. 3.2)"
         )
     moved = phases - {0}
-    if unilateral and not moved:
+    if not moved:
         return f"the sleeve did not leave neutral within {t_s:.2f} s"
-    if unilateral and last_phase in (5, 6):
+    if last_phase in (5, 6):
         where = "on the dog-gear chamfer" if last_phase == 5 else "in the dog-gear groove"
         return (
             f"not locked up within {t_s:.2f} s: the prong was still {where} "
@@ -207,30 +209,28 @@ def failure_reason(
             f"{ring_travel_rad * 1e3:.1f} mrad)"
         )
     spent = abs(dspeed_end_rpm) < max(1.0, 0.2 * abs(dspeed_rpm))
-    if unilateral and not spent:
+    if not spent:
         return (
             f"not locked up within {t_s:.2f} s: phase {last_phase} at the end, "
             f"{dspeed_end_rpm:+.1f} rpm left of {dspeed_rpm:+.1f}"
         )
-    if unilateral and 5 in moved:
+    if 5 in moved:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm) for the spring: the guide "
             f"ring was pushed {ring_travel_rad * 1e3:.1f} mrad, the prong reached the dog-gear "
             "chamfer and the springs pushed it back before the groove opened"
         )
-    if unilateral and 4 in moved:
+    if 4 in moved:
         return (
             f"speed difference too small ({dspeed_rpm:+.1f} rpm): the prong pushed the guide "
             f"ring {ring_travel_rad * 1e3:.1f} mrad on its springs but never reached the "
             "dog-gear chamfer"
         )
-    if unilateral:
-        return (
-            f"speed difference too small ({dspeed_rpm:+.1f} rpm): it died away before the prong "
-            "reached the guide ring's flank (phase 4), with the prong on the ring's face or "
-            "the dog gear's"
-        )
-    return f"did not lock up within {t_s:.2f} s of leaving neutral"
+    return (
+        f"speed difference too small ({dspeed_rpm:+.1f} rpm): it died away before the prong "
+        "reached the guide ring's flank (phase 4), with the prong on the ring's face or the "
+        "dog gear's"
+    )
 
 
 def phases_reached(
