@@ -10,7 +10,7 @@ Random (Latin hypercube) search, since the objective is not smooth: where a pron
 decides its path through Table 9.1, and a small change in a value can switch the path.
 Objective: mean over the 17 rows of log(peak_model / peak_thesis)^2 +
 log(t_model / t_thesis)^2, a row that does not engage counting as a factor e^2 off, plus
-0.25 for every ordering of tables.ORDERINGS the model breaks.
+0.25 for every ordering of tables.FIT_ORDERINGS the model breaks (by its sign).
 Prints the best points and writes them to the JSON file given with --out.
 """
 
@@ -26,7 +26,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from sim import ParameterError, Params, Scenario, simulate
-from tests.validation.tables import ORDERINGS, row_within, run_all, run_row
+from tests.validation.tables import FIT_ORDERINGS, ORDERINGS, row_within, run_all, run_row
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ def objective(values: dict[str, float]) -> float:
     except ParameterError:
         return math.inf
     results = run_all(params)
-    return _error(results) + 0.25 * sum(not o.holds(results) for o in ORDERINGS)
+    return _error(results) + 0.25 * sum(not fit(results) for fit in FIT_ORDERINGS)
 
 
 def _error(results: dict) -> float:  # type: ignore[type-arg]
@@ -136,7 +136,7 @@ def scan_phases(n: int = 41, *, span: str = "groove") -> list[float]:
             trial[gear - 1] = float(frac) * half
             params = base.replace(synchronizer={"ring_phase_rad": trial})
             results = run_all(params)
-            score = _error(results) + 0.25 * sum(not o.holds(results) for o in ORDERINGS)
+            score = _error(results) + 0.25 * sum(not fit(results) for fit in FIT_ORDERINGS)
             score += 0.25 * sum(not ok for ok in _checks(params, results))
             scores.append((score, float(frac)))
         err, frac = min(scores)

@@ -16,9 +16,12 @@ from sim.assumed import ASSUMED
 from tests.validation import unilateral as uni
 from tests.validation.figure import bilateral_points, draw, unilateral_points
 from tests.validation.tables import (
+    FIT_ORDERINGS,
+    MARGIN,
     ORDERINGS,
     PEAK_TOL,
     ROWS,
+    TIME_MARGIN_S,
     TIME_TOL,
     Row,
     alignment_span,
@@ -81,9 +84,23 @@ def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
         "",
         "## Orderings the thesis reports",
         "",
-        "| ordering | model |",
-        "|---|---|",
-        *[f"| {o.name} | {'holds' if o.holds(results) else 'does not hold'} |" for o in ORDERINGS],
+        "Every comparison of ch. 9.5.3-9.5.4 and its tables. One holds only with a margin, as",
+        f"in the unilateral study: the lower peak or jerk below {MARGIN:g} times the higher, the",
+        f"shorter time at least {TIME_MARGIN_S * 1e3:g} ms below the longer (docs/decisions.md);",
+        "each criterion holds on the thesis's own numbers (tested). The fit's objective scores",
+        "five of them by their sign, as it was made (column 'in the fit'); the rest were added",
+        "after it (docs/model.md, 'Values the thesis does not state, and the fit').",
+        "",
+        "| ordering | in the fit | model |",
+        "|---|---|---|",
+        *[
+            f"| {o.name} | {'by sign' if o.fit else 'no'} | "
+            f"{'holds' if o.holds(results) else 'does not hold'} |"
+            for o in ORDERINGS
+        ],
+        "",
+        f"{sum(o.holds(results) for o in ORDERINGS)} of {len(ORDERINGS)} hold with the margin; "
+        f"{sum(f(results) for f in FIT_ORDERINGS)} of {len(FIT_ORDERINGS)} of the fit's by sign.",
         "",
         *_alignment(results),
         "",
@@ -180,7 +197,10 @@ def _unilateral() -> list[str]:
         "",
         "| ordering the thesis reports | model |",
         "|---|---|",
-        *[f"| {o.name} | {'holds' if o.holds() else 'does not hold'} |" for o in uni.ORDERINGS],
+        *[
+            f"| {o.name} | {'holds' if o.holds(uni.model_values) else 'does not hold'} |"
+            for o in uni.ORDERINGS
+        ],
         "",
         *_unilateral_alignment(),
     ]

@@ -78,7 +78,12 @@ class Ordering:
     """A comparison the thesis reports, checked on the model's results."""
 
     name: str
-    holds: Callable[[dict[Row, ShiftMetrics]], bool]
+    holds: Callable[[dict[Row, ShiftMetrics]], bool]  # with the margins below
+    # What the fit's objective scores (tests/validation/fit_unstated.py): the same
+    # comparison by its sign, as the fit was made; None for the orderings added after the
+    # fit, which the report shows and the tests check all the same (docs/model.md says
+    # what the margins would do to the fit).
+    fit: Callable[[dict[Row, ShiftMetrics]], bool] | None = None
 
 
 def _pick(
@@ -87,39 +92,150 @@ def _pick(
     return next(m for r, m in results.items() if (r.table, r.gears, r.k_rg) == key)
 
 
+# An ordering holds only with a margin (docs/decisions.md): the thesis's differences are
+# several-fold in peak and jerk and tens of ms in time; a few percent either way, or a
+# millisecond, is the model's noise. The unilateral orderings use the same margins.
+MARGIN = 0.9  # the lower value below MARGIN times the higher
+TIME_MARGIN_S = 0.005  # the shorter time at least this much below the longer
+
+Key = tuple[str, tuple[int, int], float]
+
+
+def _lower(
+    res: dict[Row, ShiftMetrics], metric: str, low: Key, high: Key, margin: bool = True
+) -> bool:
+    a = float(getattr(_pick(res, low), metric))
+    b = float(getattr(_pick(res, high), metric))
+    if not margin:
+        return a < b
+    if metric == "engaging_time_s":
+        return a < b - TIME_MARGIN_S
+    return a < MARGIN * b
+
+
 def _less(
-    metric: str, low: tuple[str, tuple[int, int], float], high: tuple[str, tuple[int, int], float]
+    metric: str, low: Key, high: Key, margin: bool = True
 ) -> Callable[[dict[Row, ShiftMetrics]], bool]:
-    """The model's metric in row `low` is below that in row `high` (rows: table, shift, k)."""
-    return lambda res: getattr(_pick(res, low), metric) < getattr(_pick(res, high), metric)
+    """The model's metric in row `low` is below that in row `high` (by the margin)."""
+    return lambda res: _lower(res, metric, low, high, margin)
 
 
-def _gear_peaks(res: dict[Row, ShiftMetrics], gears: tuple[int, int]) -> list[float]:
-    return [m.torque_peak_nm for r, m in res.items() if r.table == "9.3" and r.gears == gears]
+def _fitted(name: str, metric: str, low: Key, high: Key) -> Ordering:
+    """An ordering the fit scores by its sign and the report holds to the margin."""
+    return Ordering(name, _less(metric, low, high), _less(metric, low, high, margin=False))
 
 
+def _gear_values(res: dict[Row, ShiftMetrics], gears: tuple[int, int], metric: str) -> list[float]:
+    """A Table 9.3 gear's metric over its five springs, stiffness ascending."""
+    rows = sorted((r for r in res if r.table == "9.3" and r.gears == gears), key=lambda r: r.k_rg)
+    return [float(getattr(res[r], metric)) for r in rows]
+
+
+def _spread(res: dict[Row, ShiftMetrics], gears: tuple[int, int]) -> float:
+    """Max over min of a Table 9.3 gear's jerk over its five springs."""
+    j = _gear_values(res, gears, "max_jerk_mps3")
+    return max(j) / min(j)
+
+
+def _least_jerk_at(
+    gears: tuple[int, int], k_rg: float
+) -> Callable[[dict[Row, ShiftMetrics]], bool]:
+    """k_rg gives the gear's smallest jerk, below every other spring's by the margin."""
+
+    def holds(res: dict[Row, ShiftMetrics]) -> bool:
+        key = ("9.3", gears, k_rg)
+        return all(
+            _lower(res, "max_jerk_mps3", key, ("9.3", gears, r.k_rg))
+            for r in res
+            if r.table == "9.3" and r.gears == gears and r.k_rg != k_rg
+        )
+
+    return holds
+
+
+# Every comparison ch. 9.5.3-9.5.4 states, in its own words where it has them; where it says
+# "significantly" or "almost the same" the test is written beside the name. Each must hold
+# on the thesis's own numbers (thesis_results(), tested). One statement is left out for
+# that reason: "2500 N/m generates the minimum jerk in the 2nd and 3rd gear" holds for 2nd
+# gear, but Table 9.3's 3rd gear has its least jerk at 1500 (1.26 against 1.27 m/s3).
 ORDERINGS: list[Ordering] = [
-    Ordering(
+    _fitted(
         "Table 9.5: the 100 Nm/rad spring gives a larger torque peak than 2500",
-        _less("torque_peak_nm", ("9.5", (2, 1), 2500.0), ("9.5", (2, 1), 100.0)),
+        "torque_peak_nm",
+        ("9.5", (2, 1), 2500.0),
+        ("9.5", (2, 1), 100.0),
     ),
     Ordering(
+        "Table 9.5: the 100 Nm/rad spring gives a larger max jerk than 2500",
+        _less("max_jerk_mps3", ("9.5", (2, 1), 2500.0), ("9.5", (2, 1), 100.0)),
+    ),
+    _fitted(
         "Table 9.5: the 100 Nm/rad spring engages sooner than 2500",
-        _less("engaging_time_s", ("9.5", (2, 1), 100.0), ("9.5", (2, 1), 2500.0)),
+        "engaging_time_s",
+        ("9.5", (2, 1), 100.0),
+        ("9.5", (2, 1), 2500.0),
     ),
     Ordering(
         "Table 9.3: every 1st-gear torque peak exceeds every 3rd-gear one",
-        lambda res: min(_gear_peaks(res, (2, 1))) > max(_gear_peaks(res, (2, 3))),
+        lambda res: (
+            max(_gear_values(res, (2, 3), "torque_peak_nm"))
+            < MARGIN * min(_gear_values(res, (2, 1), "torque_peak_nm"))
+        ),
+        lambda res: (
+            max(_gear_values(res, (2, 3), "torque_peak_nm"))
+            < min(_gear_values(res, (2, 1), "torque_peak_nm"))
+        ),
     ),
-    Ordering(
+    _fitted(
         "Table 9.3: the 2nd-gear engaging time grows from 2500 to 3500 Nm/rad",
-        _less("engaging_time_s", ("9.3", (1, 2), 2500.0), ("9.3", (1, 2), 3500.0)),
+        "engaging_time_s",
+        ("9.3", (1, 2), 2500.0),
+        ("9.3", (1, 2), 3500.0),
     ),
     Ordering(
+        "ch. 9.5.3: the 2nd-gear engaging time 'significantly extends' from 1500 to 3500"
+        " Nm/rad (by 10 % or more; thesis 2.2x)",
+        lambda res: (
+            _gear_values(res, (1, 2), "engaging_time_s")[-1]
+            >= 1.1 * _gear_values(res, (1, 2), "engaging_time_s")[0]
+        ),
+    ),
+    _fitted(
         "Table 9.3: the 3rd-gear engaging time grows from 1500 to 3500 Nm/rad",
-        _less("engaging_time_s", ("9.3", (2, 3), 1500.0), ("9.3", (2, 3), 3500.0)),
+        "engaging_time_s",
+        ("9.3", (2, 3), 1500.0),
+        ("9.3", (2, 3), 3500.0),
+    ),
+    Ordering(
+        "ch. 9.5.3: 2500 Nm/rad gives the least jerk in 2nd gear",
+        _least_jerk_at((1, 2), 2500.0),
+    ),
+    Ordering(
+        "ch. 9.5.3: the 1st-gear jerks are 'almost the same' over the springs, unlike the"
+        " other gears' (max/min below 2nd's and 3rd's; thesis 1.16 against 1.66 and 1.35)",
+        lambda res: _spread(res, (2, 1)) < min(_spread(res, (1, 2)), _spread(res, (2, 3))),
+    ),
+    Ordering(
+        "ch. 9.5.4: the 1st-gear jerk with 2500 Nm/rad differs little between 30 and 10 rpm"
+        " (less than 1.5x; thesis 2.13 against 1.73)",
+        lambda res: (
+            _pick(res, ("9.5", (2, 1), 2500.0)).max_jerk_mps3
+            < 1.5 * _pick(res, ("9.3", (2, 1), 2500.0)).max_jerk_mps3
+        ),
     ),
 ]
+
+
+# What the fit's objective scores: 0.25 for each that fails.
+FIT_ORDERINGS = [o.fit for o in ORDERINGS if o.fit is not None]
+
+
+def thesis_results() -> dict[Row, ShiftMetrics]:
+    """The thesis's own numbers in the shape of run_all()'s, to check the orderings on."""
+    nan = float("nan")
+    return {
+        r: ShiftMetrics(*r.gears, True, 0.0, 0.0, r.time_s, nan, r.peak, r.jerk, ()) for r in ROWS
+    }
 
 
 def run_all(params: Params | None = None) -> dict[Row, ShiftMetrics]:

@@ -16,10 +16,22 @@ from tests.validation.tables import (
     alignment_span,
     row_within,
     run_all,
+    thesis_results,
 )
 
-# Orderings the fitted model breaks (see docs/validation.md, "Orderings").
-NOT_MET: set[str] = set()
+# Orderings the fitted model breaks (see docs/validation.md, "Orderings"): the engaging
+# times hardly depend on k_rg (it acts on the last 30 ms only, docs/model.md), and the
+# jerk does not fall at 2500 Nm/rad nor stay low at 30 rpm.
+NOT_MET: set[str] = {
+    "Table 9.5: the 100 Nm/rad spring engages sooner than 2500",
+    "Table 9.3: the 2nd-gear engaging time grows from 2500 to 3500 Nm/rad",
+    "ch. 9.5.3: the 2nd-gear engaging time 'significantly extends' from 1500 to 3500 Nm/rad"
+    " (by 10 % or more; thesis 2.2x)",
+    "Table 9.3: the 3rd-gear engaging time grows from 1500 to 3500 Nm/rad",
+    "ch. 9.5.3: 2500 Nm/rad gives the least jerk in 2nd gear",
+    "ch. 9.5.4: the 1st-gear jerk with 2500 Nm/rad differs little between 30 and 10 rpm"
+    " (less than 1.5x; thesis 2.13 against 1.73)",
+}
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +64,16 @@ def test_rows_within_tolerance(results) -> None:  # type: ignore[no-untyped-def]
 )
 def test_thesis_ordering(results, ordering) -> None:  # type: ignore[no-untyped-def]
     assert ordering.holds(results)
+
+
+@pytest.mark.parametrize("ordering", ORDERINGS, ids=[o.name for o in ORDERINGS])
+def test_every_ordering_holds_on_the_thesis_numbers(ordering) -> None:  # type: ignore[no-untyped-def]
+    # The criterion (with its margin) is one the thesis's own tables meet.
+    assert ordering.holds(thesis_results())
+
+
+def test_orderings_not_met_are_orderings() -> None:
+    assert NOT_MET <= {o.name for o in ORDERINGS}
 
 
 def test_row_list_is_the_thesis_tables() -> None:

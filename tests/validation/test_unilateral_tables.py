@@ -11,7 +11,15 @@ import math
 import pytest
 
 from tests.validation import unilateral as uni
-from tests.validation.unilateral import ORDERINGS, ROWS, model_value, run_path, tolerance
+from tests.validation.unilateral import (
+    ORDERINGS,
+    ROWS,
+    model_value,
+    model_values,
+    run_path,
+    thesis_values,
+    tolerance,
+)
 
 # The thesis's optimized springs cut the engagement peak and jerk 3-9x; the model's
 # engagement is a collision over ~1 ms either way (docs/validation.md, "Unilateral").
@@ -69,7 +77,13 @@ def test_rows_within_tolerance() -> None:
     ids=[o.name for o in ORDERINGS],
 )
 def test_thesis_ordering(ordering) -> None:  # type: ignore[no-untyped-def]
-    assert ordering.holds()
+    assert ordering.holds(model_values)
+
+
+@pytest.mark.parametrize("ordering", [o for o in ORDERINGS if o.from_tables], ids=lambda o: o.name)
+def test_every_ordering_holds_on_the_thesis_numbers(ordering) -> None:  # type: ignore[no-untyped-def]
+    # The criterion (with its margin) is one Tables 6.1 and 6.2 themselves meet.
+    assert ordering.holds(thesis_values)
 
 
 def test_row_list_is_the_thesis_tables() -> None:

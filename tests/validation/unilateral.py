@@ -19,7 +19,7 @@ from functools import cache
 import numpy as np
 
 from sim import Params, Scenario, ShiftMetrics, simulate
-from tests.validation.tables import ALIGNMENT_STEPS, Span
+from tests.validation.tables import ALIGNMENT_STEPS, MARGIN, TIME_MARGIN_S, Span
 
 PATH = (1, 2, 3, 2, 1)
 SPRINGS = {"non-optimized": (1000.0, 1000.0, 1000.0), "optimized": (10000.0, 4000.0, 2500.0)}
@@ -128,28 +128,46 @@ def tolerance(row: Row) -> float | None:
     return {"torque_peak_nm": PEAK_TOL, "engaging_time_s": TIME_TOL}.get(row.metric)
 
 
+# A number of the study: (shift, spring set, ShiftMetrics attribute) -> value.
+Values = Callable[[tuple[int, int], str, str], float]
+
+
 @dataclass(frozen=True)
 class Ordering:
-    """A comparison the thesis reports, checked on the model's results."""
+    """A comparison the thesis reports, checked on the model's results (or on the thesis's
+    own numbers, to show the criterion is one its tables meet)."""
 
     name: str
-    holds: Callable[[], bool]
+    holds: Callable[[Values], bool]
+    # False for a statement of the text that the tables carry no numbers for.
+    from_tables: bool = True
 
 
-def _value(shift: tuple[int, int], springs: str, metric: str) -> float:
+def model_values(shift: tuple[int, int], springs: str, metric: str) -> float:
+    """The model's number for one shift of the multi-shift."""
     m = next(s for s in run_path(springs) if (s.from_gear, s.to_gear) == shift)
     return float(getattr(m, metric))
 
 
-# An ordering holds only with a margin: the thesis's differences are 3-9x in peak and
-# jerk and 40-50 ms in time; a few percent either way is the model's noise.
-MARGIN = 0.9
-TIME_MARGIN_S = 0.005
+def thesis_values(shift: tuple[int, int], springs: str, metric: str) -> float:
+    """The thesis's number: Table 6.1's time, Table 6.2's peak and jerk (nan where none)."""
+    opt = springs == "optimized"
+    if metric == "engaging_time_s":
+        return thesis_time_and_peak(shift, springs)[0]
+    if metric == "torque_peak_nm":
+        return thesis_time_and_peak(shift, springs)[1]
+    t62 = _T62.get(shift)
+    return (t62[1] if opt else t62[0]) if t62 else float("nan")
 
 
-def _lower_optimized(shift: tuple[int, int], metric: str) -> Callable[[], bool]:
-    return lambda: (
-        _value(shift, "optimized", metric) < MARGIN * _value(shift, "non-optimized", metric)
+def _lower_optimized(shift: tuple[int, int], metric: str) -> Callable[[Values], bool]:
+    return lambda v: v(shift, "optimized", metric) < MARGIN * v(shift, "non-optimized", metric)
+
+
+def _longer_optimized(shift: tuple[int, int]) -> Callable[[Values], bool]:
+    return lambda v: (
+        v(shift, "optimized", "engaging_time_s")
+        > v(shift, "non-optimized", "engaging_time_s") + TIME_MARGIN_S
     )
 
 
@@ -178,27 +196,26 @@ ORDERINGS: list[Ordering] = [
     *[
         Ordering(
             f"Table 6.1: engaging into gear {b} takes >= 5 ms longer with the optimized spring",
-            lambda s=(a, b): (
-                _value(s, "optimized", "engaging_time_s")
-                > _value(s, "non-optimized", "engaging_time_s") + TIME_MARGIN_S
-            ),
+            _longer_optimized((a, b)),
         )
         for a, b in _T61
     ],
     Ordering(
         "Table 6.1: non-optimized engaging time falls from 1st to 2nd to 3rd gear",
-        lambda: (
-            _value((2, 1), "non-optimized", "engaging_time_s")
-            > _value((1, 2), "non-optimized", "engaging_time_s")
-            > _value((2, 3), "non-optimized", "engaging_time_s")
+        lambda v: (
+            v((2, 1), "non-optimized", "engaging_time_s")
+            > v((1, 2), "non-optimized", "engaging_time_s")
+            > v((2, 3), "non-optimized", "engaging_time_s")
         ),
     ),
     Ordering(
         "ch. 6.3: the 1st gear engages with 13000 Nm/rad (its critical stiffness)",
-        lambda: first_gear_engages(13000.0),
+        lambda v: first_gear_engages(13000.0),
+        from_tables=False,
     ),
     Ordering(
         "ch. 6.3: the 1st gear does not engage well above 13000 Nm/rad (20000)",
-        lambda: not first_gear_engages(20000.0),
+        lambda v: not first_gear_engages(20000.0),
+        from_tables=False,
     ),
 ]
