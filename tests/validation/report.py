@@ -202,6 +202,9 @@ def _unilateral() -> list[str]:
             for o in uni.ORDERINGS
         ],
         "",
+        f"{sum(o.holds(uni.model_values) for o in uni.ORDERINGS)} of {len(uni.ORDERINGS)} hold;"
+        " each criterion drawn from Tables 6.1-6.2 holds on the tables' own numbers (tested).",
+        "",
         *_unilateral_alignment(),
     ]
     return lines

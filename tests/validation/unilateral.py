@@ -171,11 +171,17 @@ def _longer_optimized(shift: tuple[int, int]) -> Callable[[Values], bool]:
     )
 
 
-def first_gear_engages(k_rg: float) -> bool:
-    """Whether the 2->1 downshift of the study engages with k_rg on the 1st gear."""
+@cache
+def first_gear_shift(k_rg: float) -> ShiftMetrics:
+    """The 2->1 downshift of the study (Fig. 6.3) with k_rg on the 1st gear."""
     p = params("optimized").replace(unilateral={"k_rg": [k_rg, 4000.0, 2500.0]})
     res = simulate(Scenario(gears=(2, 1), motor_rpm=MOTOR_RPM, synchronizer="unilateral", params=p))
-    return res.shifts[0].engaged
+    return res.shifts[0]
+
+
+def first_gear_engages(k_rg: float) -> bool:
+    """Whether the 2->1 downshift of the study engages with k_rg on the 1st gear."""
+    return first_gear_shift(k_rg).engaged
 
 
 ORDERINGS: list[Ordering] = [
@@ -207,6 +213,33 @@ ORDERINGS: list[Ordering] = [
             > v((1, 2), "non-optimized", "engaging_time_s")
             > v((2, 3), "non-optimized", "engaging_time_s")
         ),
+    ),
+    Ordering(
+        "ch. 6.3 (Fig. 6.3): the 2->1 torque peak with 1000 Nm/rad is >= 10 % above that with"
+        " 10000 (thesis 105.5 against about 40 Nm)",
+        lambda v: (
+            first_gear_shift(10000.0).torque_peak_nm
+            < MARGIN * first_gear_shift(1000.0).torque_peak_nm
+        ),
+        from_tables=False,
+    ),
+    Ordering(
+        "ch. 6.3 (Fig. 6.3): the 2->1 torque peaks with 10000 and 13000 Nm/rad differ by less"
+        " than 10 % (thesis 'no significant difference', about 40 Nm)",
+        lambda v: (
+            abs(first_gear_shift(13000.0).torque_peak_nm - first_gear_shift(10000.0).torque_peak_nm)
+            < (1.0 - MARGIN) * first_gear_shift(10000.0).torque_peak_nm
+        ),
+        from_tables=False,
+    ),
+    Ordering(
+        "ch. 6.3 (Fig. 6.3): the 2->1 engagement takes >= 5 ms longer with 10000 Nm/rad than"
+        " with 1000 ('the engaging duration increases')",
+        lambda v: (
+            first_gear_shift(10000.0).engaging_time_s
+            > first_gear_shift(1000.0).engaging_time_s + TIME_MARGIN_S
+        ),
+        from_tables=False,
     ),
     Ordering(
         "ch. 6.3: the 1st gear engages with 13000 Nm/rad (its critical stiffness)",
