@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from sim import Params, Scenario, simulate
@@ -98,6 +99,30 @@ def test_multi_shift_path_of_figs_6_4_to_6_8() -> None:
     assert all(s.engaged for s in res.shifts)
     locks = [e.value for e in res.events if e.kind == "lock"]
     assert locks == ["gear 2", "gear 3", "gear 2", "gear 1"]
+
+
+@pytest.mark.parametrize("springs", sorted(uni.SPRINGS))
+def test_the_sleeve_stops_at_the_dog_face_not_at_the_ring_face(springs: str) -> None:
+    # Fig. 6.8: "in all the cases ... the sleeve does not stop at the position of 5 mm but
+    # only stops at 10 mm": it slips over the ring chamfer (phase 2) and waits on the dog
+    # gear's head face (phase 3) in every engagement of the multi-shift.
+    res = simulate(
+        Scenario(
+            gears=uni.PATH,
+            motor_rpm=uni.MOTOR_RPM,
+            synchronizer="unilateral",
+            params=uni.params(springs),
+        )
+    )
+    t, x = res.channels["t"], np.abs(res.channels["x_sleeve"])
+    dt = float(t[1] - t[0])
+    assert len(res.shifts) == 4
+    for s in res.shifts:
+        m = (t >= s.engage_start_s) & (t <= s.lock_s)
+        at_ring = np.count_nonzero(np.abs(x[m] - 5e-3) < 1e-4) * dt
+        at_dog = np.count_nonzero(np.abs(x[m] - 10e-3) < 1e-4) * dt
+        assert at_ring < 0.005, (s.from_gear, s.to_gear, at_ring)  # passing through
+        assert at_dog > 0.05, (s.from_gear, s.to_gear, at_dog)  # waiting on the head
 
 
 def test_a_prong_pushed_back_off_the_dog_chamfer_is_a_speed_difference_too_small() -> None:

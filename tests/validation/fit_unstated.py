@@ -152,10 +152,12 @@ def _summary(params: Params) -> str:
     results = run_all(params)
     both = sum(row_within(r, m) for r, m in results.items())
     held = sum(o.holds(results) for o in ORDERINGS)
+    fit_held = sum(fit(results) for fit in FIT_ORDERINGS)
     checks = _checks(params, results)
     return (
         f"{both} of {len(results)} rows within both tolerances; orderings held "
-        f"{held} of {len(ORDERINGS)}; checks passed {sum(checks)} of {len(checks)}; "
+        f"{held} of {len(ORDERINGS)} with the margin, the fit's {fit_held} of "
+        f"{len(FIT_ORDERINGS)} by sign; checks passed {sum(checks)} of {len(checks)}; "
         f"mean squared log error {_error(results):.4f}"
     )
 

@@ -84,12 +84,15 @@ def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
         "",
         "## Orderings the thesis reports",
         "",
-        "Every comparison of ch. 9.5.3-9.5.4 and its tables. One holds only with a margin, as",
-        f"in the unilateral study: the lower peak or jerk below {MARGIN:g} times the higher, the",
-        f"shorter time at least {TIME_MARGIN_S * 1e3:g} ms below the longer (docs/decisions.md);",
-        "each criterion holds on the thesis's own numbers (tested). The fit's objective scores",
-        "five of them by their sign, as it was made (column 'in the fit'); the rest were added",
-        "after it (docs/model.md, 'Values the thesis does not state, and the fit').",
+        "The comparisons ch. 9.5.3-9.5.4 states, and the gear order of Table 9.3's peaks. An",
+        "ordering holds only with a margin, as in the unilateral study: the lower peak or jerk",
+        f"below {MARGIN:g} times the higher, the shorter time at least {TIME_MARGIN_S * 1e3:g} ms"
+        " below the longer",
+        "(docs/decisions.md); where the thesis says 'significantly' or 'differs little' the",
+        "test is in the name. Each criterion holds on the thesis's own numbers (tested). The",
+        "fit's objective scores five of them by their sign, as it was made (column 'in the",
+        "fit'); the rest were added after it (docs/model.md, 'Values the thesis does not",
+        "state, and the fit').",
         "",
         "| ordering | in the fit | model |",
         "|---|---|---|",
@@ -198,16 +201,25 @@ def _unilateral() -> list[str]:
         "| ordering the thesis reports | model |",
         "|---|---|",
         *[
-            f"| {o.name} | {'holds' if o.holds(uni.model_values) else 'does not hold'} |"
+            f"| {o.name} | {'holds' if o.on(uni.model_values) else 'does not hold'} |"
             for o in uni.ORDERINGS
         ],
         "",
-        f"{sum(o.holds(uni.model_values) for o in uni.ORDERINGS)} of {len(uni.ORDERINGS)} hold;"
+        f"{sum(o.on(uni.model_values) for o in uni.ORDERINGS)} of {len(uni.ORDERINGS)} hold;"
         " each criterion drawn from Tables 6.1-6.2 holds on the tables' own numbers (tested).",
+        "Of the Fig. 6.3 ones, the 10000-13000 Nm/rad peak holds because the spring hardly",
+        "moves the model's 2->1 peak at all: "
+        + " / ".join(f"{uni.first_gear_shift(k).torque_peak_nm:.1f}" for k in _FIG_6_3_K)
+        + " Nm at "
+        + " / ".join(f"{k:g}" for k in _FIG_6_3_K)
+        + " Nm/rad.",
         "",
         *_unilateral_alignment(),
     ]
     return lines
+
+
+_FIG_6_3_K = (1000.0, 10000.0, 13000.0, 20000.0)
 
 
 def _unilateral_alignment() -> list[str]:

@@ -132,9 +132,26 @@ def _gear_values(res: dict[Row, ShiftMetrics], gears: tuple[int, int], metric: s
 
 
 def _spread(res: dict[Row, ShiftMetrics], gears: tuple[int, int]) -> float:
-    """Max over min of a Table 9.3 gear's jerk over its five springs."""
+    """Max over min of a Table 9.3 gear's jerk over its five springs, less one."""
     j = _gear_values(res, gears, "max_jerk_mps3")
-    return max(j) / min(j)
+    return max(j) / min(j) - 1.0
+
+
+def _peaks_above(
+    high: tuple[int, int], low: tuple[int, int], margin: bool = True
+) -> Callable[[dict[Row, ShiftMetrics]], bool]:
+    """Every Table 9.3 torque peak of gear `high` above every one of gear `low`."""
+
+    def holds(res: dict[Row, ShiftMetrics]) -> bool:
+        top = max(_gear_values(res, low, "torque_peak_nm"))
+        return top < (MARGIN if margin else 1.0) * min(_gear_values(res, high, "torque_peak_nm"))
+
+    return holds
+
+
+def _within_factor(a: float, b: float, factor: float) -> bool:
+    """a and b differ by less than the factor, either way."""
+    return max(a, b) < factor * min(a, b)
 
 
 def _least_jerk_at(
@@ -153,9 +170,11 @@ def _least_jerk_at(
     return holds
 
 
-# Every comparison ch. 9.5.3-9.5.4 states, in its own words where it has them; where it says
-# "significantly" or "almost the same" the test is written beside the name. Each must hold
-# on the thesis's own numbers (thesis_results(), tested). One statement is left out for
+# The comparisons ch. 9.5.3-9.5.4 states, in its own words where it has them, and the gear
+# order of Table 9.3's peaks; where it says "significantly", "almost the same" or "no great
+# difference" the test is written beside the name (10 % for "significantly" on a time, a
+# relative one, since the thesis's is 2.2x). Each must hold on the thesis's own numbers
+# (thesis_results(), tested). One statement is left out for
 # that reason: "2500 N/m generates the minimum jerk in the 2nd and 3rd gear" holds for 2nd
 # gear, but Table 9.3's 3rd gear has its least jerk at 1500 (1.26 against 1.27 m/s3).
 ORDERINGS: list[Ordering] = [
@@ -177,14 +196,13 @@ ORDERINGS: list[Ordering] = [
     ),
     Ordering(
         "Table 9.3: every 1st-gear torque peak exceeds every 3rd-gear one",
-        lambda res: (
-            max(_gear_values(res, (2, 3), "torque_peak_nm"))
-            < MARGIN * min(_gear_values(res, (2, 1), "torque_peak_nm"))
-        ),
-        lambda res: (
-            max(_gear_values(res, (2, 3), "torque_peak_nm"))
-            < min(_gear_values(res, (2, 1), "torque_peak_nm"))
-        ),
+        _peaks_above((2, 1), (2, 3)),
+        _peaks_above((2, 1), (2, 3), margin=False),
+    ),
+    Ordering(
+        "Table 9.3: the torque peaks fall from gear to gear: every 1st-gear one above every"
+        " 2nd-gear one, and every 2nd-gear one above every 3rd-gear one",
+        lambda res: _peaks_above((2, 1), (1, 2))(res) and _peaks_above((1, 2), (2, 3))(res),
     ),
     _fitted(
         "Table 9.3: the 2nd-gear engaging time grows from 2500 to 3500 Nm/rad",
@@ -212,15 +230,17 @@ ORDERINGS: list[Ordering] = [
     ),
     Ordering(
         "ch. 9.5.3: the 1st-gear jerks are 'almost the same' over the springs, unlike the"
-        " other gears' (max/min below 2nd's and 3rd's; thesis 1.16 against 1.66 and 1.35)",
-        lambda res: _spread(res, (2, 1)) < min(_spread(res, (1, 2)), _spread(res, (2, 3))),
+        " other gears' (their spread, max/min - 1, below the margin times the 2nd's and the"
+        " 3rd's; thesis 0.16 against 0.66 and 0.35)",
+        lambda res: _spread(res, (2, 1)) < MARGIN * min(_spread(res, (1, 2)), _spread(res, (2, 3))),
     ),
     Ordering(
         "ch. 9.5.4: the 1st-gear jerk with 2500 Nm/rad differs little between 30 and 10 rpm"
-        " (less than 1.5x; thesis 2.13 against 1.73)",
-        lambda res: (
-            _pick(res, ("9.5", (2, 1), 2500.0)).max_jerk_mps3
-            < 1.5 * _pick(res, ("9.3", (2, 1), 2500.0)).max_jerk_mps3
+        " (the larger below 1.5x the smaller; thesis 2.13 against 1.73)",
+        lambda res: _within_factor(
+            _pick(res, ("9.5", (2, 1), 2500.0)).max_jerk_mps3,
+            _pick(res, ("9.3", (2, 1), 2500.0)).max_jerk_mps3,
+            1.5,
         ),
     ),
 ]
@@ -234,7 +254,19 @@ def thesis_results() -> dict[Row, ShiftMetrics]:
     """The thesis's own numbers in the shape of run_all()'s, to check the orderings on."""
     nan = float("nan")
     return {
-        r: ShiftMetrics(*r.gears, True, 0.0, 0.0, r.time_s, nan, r.peak, r.jerk, ()) for r in ROWS
+        r: ShiftMetrics(
+            from_gear=r.gears[0],
+            to_gear=r.gears[1],
+            engaged=True,
+            start_s=0.0,
+            engage_start_s=0.0,
+            lock_s=r.time_s,
+            end_s=nan,
+            torque_peak_nm=r.peak,
+            max_jerk_mps3=r.jerk,
+            phases=(),
+        )
+        for r in ROWS
     }
 
 

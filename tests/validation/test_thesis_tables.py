@@ -20,8 +20,9 @@ from tests.validation.tables import (
 )
 
 # Orderings the fitted model breaks (see docs/validation.md, "Orderings"): the engaging
-# times hardly depend on k_rg (it acts on the last 30 ms only, docs/model.md), and the
-# jerk does not fall at 2500 Nm/rad nor stay low at 30 rpm.
+# times hardly depend on k_rg (it acts on the last 30 ms only, docs/model.md); the jerk
+# does not fall at 2500 Nm/rad, its spread over the springs is as small in 2nd gear as in
+# 1st, and it triples at 30 rpm.
 NOT_MET: set[str] = {
     "Table 9.5: the 100 Nm/rad spring engages sooner than 2500",
     "Table 9.3: the 2nd-gear engaging time grows from 2500 to 3500 Nm/rad",
@@ -29,8 +30,11 @@ NOT_MET: set[str] = {
     " (by 10 % or more; thesis 2.2x)",
     "Table 9.3: the 3rd-gear engaging time grows from 1500 to 3500 Nm/rad",
     "ch. 9.5.3: 2500 Nm/rad gives the least jerk in 2nd gear",
+    "ch. 9.5.3: the 1st-gear jerks are 'almost the same' over the springs, unlike the other"
+    " gears' (their spread, max/min - 1, below the margin times the 2nd's and the 3rd's;"
+    " thesis 0.16 against 0.66 and 0.35)",
     "ch. 9.5.4: the 1st-gear jerk with 2500 Nm/rad differs little between 30 and 10 rpm"
-    " (less than 1.5x; thesis 2.13 against 1.73)",
+    " (the larger below 1.5x the smaller; thesis 2.13 against 1.73)",
 }
 
 

@@ -79,13 +79,23 @@ def test_rows_within_tolerance() -> None:
     ids=[o.name for o in ORDERINGS],
 )
 def test_thesis_ordering(ordering) -> None:  # type: ignore[no-untyped-def]
-    assert ordering.holds(model_values)
+    assert ordering.on(model_values)
 
 
 @pytest.mark.parametrize("ordering", [o for o in ORDERINGS if o.from_tables], ids=lambda o: o.name)
 def test_every_ordering_holds_on_the_thesis_numbers(ordering) -> None:  # type: ignore[no-untyped-def]
     # The criterion (with its margin) is one Tables 6.1 and 6.2 themselves meet.
-    assert ordering.holds(thesis_values)
+    assert ordering.on(thesis_values)
+
+
+def test_orderings_not_met_are_orderings() -> None:
+    assert NOT_MET <= {o.name for o in ORDERINGS}
+
+
+def test_a_statement_of_the_text_is_not_checked_on_table_numbers() -> None:
+    text_only = next(o for o in ORDERINGS if not o.from_tables)
+    with pytest.raises(ValueError, match="states no table numbers"):
+        text_only.on(thesis_values)
 
 
 def test_row_list_is_the_thesis_tables() -> None:

@@ -118,9 +118,7 @@ def thesis_time_and_peak(shift: tuple[int, int], springs: str) -> tuple[float, f
 
 def model_value(row: Row) -> float:
     """The model's number for a row."""
-    shifts = run_path(row.springs)
-    m = next(s for s in shifts if (s.from_gear, s.to_gear) == row.shift)
-    return float(getattr(m, row.metric))
+    return model_values(row.shift, row.springs, row.metric)
 
 
 def tolerance(row: Row) -> float | None:
@@ -139,8 +137,15 @@ class Ordering:
 
     name: str
     holds: Callable[[Values], bool]
-    # False for a statement of the text that the tables carry no numbers for.
+    # False for a statement of the text that the tables carry no numbers for: it is checked
+    # on the model only (its holds() ignores the value source).
     from_tables: bool = True
+
+    def on(self, values: Values) -> bool:
+        """Whether it holds on these values (model_values or thesis_values)."""
+        if not self.from_tables and values is not model_values:
+            raise ValueError(f"{self.name!r} states no table numbers: it is checked on the model")
+        return self.holds(values)
 
 
 def model_values(shift: tuple[int, int], springs: str, metric: str) -> float:
@@ -151,13 +156,13 @@ def model_values(shift: tuple[int, int], springs: str, metric: str) -> float:
 
 def thesis_values(shift: tuple[int, int], springs: str, metric: str) -> float:
     """The thesis's number: Table 6.1's time, Table 6.2's peak and jerk (nan where none)."""
-    opt = springs == "optimized"
+    time_s, peak = thesis_time_and_peak(shift, springs)
     if metric == "engaging_time_s":
-        return thesis_time_and_peak(shift, springs)[0]
+        return time_s
     if metric == "torque_peak_nm":
-        return thesis_time_and_peak(shift, springs)[1]
+        return peak
     t62 = _T62.get(shift)
-    return (t62[1] if opt else t62[0]) if t62 else float("nan")
+    return (t62[1] if springs == "optimized" else t62[0]) if t62 else float("nan")
 
 
 def _lower_optimized(shift: tuple[int, int], metric: str) -> Callable[[Values], bool]:
