@@ -45,6 +45,7 @@ def _val(v: float | tuple[float, ...]) -> str:
 
 def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
     """Return the markdown text of the validation report (results: run_all()'s, if run)."""
+    results = results if results is not None else run_all()
     lines = [
         "# Validation: model against the thesis",
         "",
@@ -59,12 +60,13 @@ def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
         f"`{FIGURE}`: each number of the tables below as model / thesis, against the tolerance",
         "band (hollow: jerk, shown and not held).",
         "",
+        *_in_short(results),
+        "",
         "| table | shift | k_rg | jerk thesis | jerk model | peak thesis (Nm) | peak model | dev |"
         " t_eng thesis (s) | t_eng model | dev | within |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     n_ok = n_peak = n_time = 0
-    results = results if results is not None else run_all()
     for row in ROWS:
         m = results[row]
         n_peak += m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL)
@@ -168,6 +170,55 @@ def _alignment(results: dict[Row, ShiftMetrics]) -> list[str]:
     return lines
 
 
+def _uni_within(row: uni.Row) -> str:
+    """'yes' / 'no' for a held unilateral row, '-' for one shown only (jerk)."""
+    tol = uni.tolerance(row)
+    return (
+        "-" if tol is None else ("yes" if within(uni.model_value(row), row.thesis, tol) else "no")
+    )
+
+
+def _in_short(results: dict[Row, ShiftMetrics]) -> list[str]:
+    """The counts of both studies and what they say, at the top."""
+    both = sum(row_within(r, m) for r, m in results.items())
+    peaks = sum(
+        m.engaged and within(m.torque_peak_nm, r.peak, PEAK_TOL) for r, m in results.items()
+    )
+    held = sum(o.holds(results) for o in ORDERINGS)
+    u_marks = [_uni_within(r) for r in uni.ROWS]
+    u_held = sum(o.on(uni.model_values) for o in uni.ORDERINGS)
+    t93 = [(r, m) for r, m in results.items() if r.table == "9.3"]
+    stiff = next(
+        m.torque_peak_nm for r, m in results.items() if (r.table, r.k_rg) == ("9.5", 2500.0)
+    )
+    fig63 = _fig_6_3_peaks(0)
+    t93_peaks = sum(m.engaged and within(m.torque_peak_nm, r.peak, PEAK_TOL) for r, m in t93)
+    return [
+        "## In short",
+        "",
+        f"- Bilateral (Tables 9.3, 9.5): {both} of {len(ROWS)} rows within both tolerances,",
+        f"  the torque peak within {PEAK_TOL:.0%} in {peaks} ({t93_peaks} of the {len(t93)}"
+        f" of Table 9.3); {held} of {len(ORDERINGS)} orderings hold.",
+        f"- Unilateral (Tables 6.1, 6.2): {u_marks.count('yes')} of"
+        f" {len(u_marks) - u_marks.count('-')} held numbers within tolerance;",
+        f"  {u_held} of {len(uni.ORDERINGS)} orderings hold.",
+        "- Why (docs/model.md): at 10 rpm the engaging time is set mostly by where the prong",
+        "  starts, which the thesis does not state (every thesis time lies inside the model's",
+        "  span over one pitch). In the Table 10.1 driveline the torque spring sits in series",
+        "  with the shafts and tyres, which are softer: the speed difference is taken up in a",
+        "  few ms (the bilateral shock rises in 4-6 ms), and a spring holds only its share of",
+        "  the energy (39 % at 1000 and 6 % at 10000 Nm/rad in the unilateral analysis). So",
+        f"  Table 9.5's 2500 Nm/rad spring does not absorb the 30 rpm shock ({stiff:.0f} Nm",
+        "  against 24), the stiffer unilateral springs do not lower the 2->1 peak as Tables",
+        f"  6.1-6.2 and Fig. 6.3 say ({fig63}), and the jerk is 2-4x the thesis's in 1st and 2nd"
+        " gear.",
+        "- For an experiment: the model's Table 9.3 peaks and its rig engagements'",
+        "  insensitivity to motor speed (ch. 7.3) agree with the thesis; its spring-stiffness",
+        "  trends, jerk and absolute engaging times do not, and a spring study designed on the",
+        "  model should be checked on the rig first.",
+    ]
+
+
 def _unilateral() -> list[str]:
     """The unilateral section: Tables 6.1 and 6.2 from the 1-2-3-2-1 multi-shift."""
     doc = (uni.__doc__ or "").strip().splitlines()
@@ -185,9 +236,8 @@ def _unilateral() -> list[str]:
     n_held = n_ok = 0
     for row in uni.ROWS:
         m = uni.model_value(row)
-        tol = uni.tolerance(row)
-        ok = "-" if tol is None else ("yes" if within(m, row.thesis, tol) else "no")
-        n_held += tol is not None
+        ok = _uni_within(row)
+        n_held += ok != "-"
         n_ok += ok == "yes"
         lines.append(
             f"| {row.table} | {row.shift[0]}->{row.shift[1]} | {row.springs} | "
@@ -208,11 +258,7 @@ def _unilateral() -> list[str]:
         f"{sum(o.on(uni.model_values) for o in uni.ORDERINGS)} of {len(uni.ORDERINGS)} hold;"
         " each criterion drawn from Tables 6.1-6.2 holds on the tables' own numbers (tested).",
         "Of the Fig. 6.3 ones, the 10000-13000 Nm/rad peak holds because the spring hardly",
-        "moves the model's 2->1 peak at all: "
-        + " / ".join(f"{uni.first_gear_shift(k).torque_peak_nm:.1f}" for k in _FIG_6_3_K)
-        + " Nm at "
-        + " / ".join(f"{k:g}" for k in _FIG_6_3_K)
-        + " Nm/rad.",
+        f"moves the model's 2->1 peak at all: {_fig_6_3_peaks()}.",
         "",
         *_unilateral_alignment(),
     ]
@@ -220,6 +266,12 @@ def _unilateral() -> list[str]:
 
 
 _FIG_6_3_K = (1000.0, 10000.0, 13000.0, 20000.0)
+
+
+def _fig_6_3_peaks(digits: int = 1) -> str:
+    """The model's 2->1 peak of Fig. 6.3's study over the 1st-gear spring."""
+    peaks = " / ".join(f"{uni.first_gear_shift(k).torque_peak_nm:.{digits}f}" for k in _FIG_6_3_K)
+    return f"{peaks} Nm at " + " / ".join(f"{k:g}" for k in _FIG_6_3_K) + " Nm/rad"
 
 
 def _unilateral_alignment() -> list[str]:

@@ -169,6 +169,11 @@ def _lower_optimized(shift: tuple[int, int], metric: str) -> Callable[[Values], 
     return lambda v: v(shift, "optimized", metric) < MARGIN * v(shift, "non-optimized", metric)
 
 
+def _close(a: float, b: float) -> bool:
+    """a within the margin (10 %) of b: the thesis's 'no significant difference'."""
+    return abs(a - b) < (1.0 - MARGIN) * b
+
+
 def _longer_optimized(shift: tuple[int, int]) -> Callable[[Values], bool]:
     return lambda v: (
         v(shift, "optimized", "engaging_time_s")
@@ -181,6 +186,16 @@ def first_gear_shift(k_rg: float) -> ShiftMetrics:
     """The 2->1 downshift of the study (Fig. 6.3) with k_rg on the 1st gear."""
     p = params("optimized").replace(unilateral={"k_rg": [k_rg, 4000.0, 2500.0]})
     res = simulate(Scenario(gears=(2, 1), motor_rpm=MOTOR_RPM, synchronizer="unilateral", params=p))
+    return res.shifts[0]
+
+
+@cache
+def rig_shift(motor_rpm: float, dspeed_rpm: float) -> ShiftMetrics:
+    """One engagement on the rig topology (ch. 7.2-7.3, the unilateral prototype)."""
+    p = Params().replace(control={"dspeed_rpm": dspeed_rpm})
+    res = simulate(
+        Scenario(topology="rig", synchronizer="unilateral", motor_rpm=motor_rpm, params=p)
+    )
     return res.shifts[0]
 
 
@@ -231,9 +246,8 @@ ORDERINGS: list[Ordering] = [
     Ordering(
         "ch. 6.3 (Fig. 6.3): the 2->1 torque peaks with 10000 and 13000 Nm/rad differ by less"
         " than 10 % (thesis 'no significant difference', about 40 Nm)",
-        lambda v: (
-            abs(first_gear_shift(13000.0).torque_peak_nm - first_gear_shift(10000.0).torque_peak_nm)
-            < (1.0 - MARGIN) * first_gear_shift(10000.0).torque_peak_nm
+        lambda v: _close(
+            first_gear_shift(13000.0).torque_peak_nm, first_gear_shift(10000.0).torque_peak_nm
         ),
         from_tables=False,
     ),
@@ -243,6 +257,14 @@ ORDERINGS: list[Ordering] = [
         lambda v: (
             first_gear_shift(10000.0).engaging_time_s
             > first_gear_shift(1000.0).engaging_time_s + TIME_MARGIN_S
+        ),
+        from_tables=False,
+    ),
+    Ordering(
+        "ch. 7.3 (Fig. 7.10): on the rig at 35 rpm the torque peaks at 200 and 300 rpm differ"
+        " by less than 10 % ('no significant difference')",
+        lambda v: _close(
+            rig_shift(300.0, 35.0).torque_peak_nm, rig_shift(200.0, 35.0).torque_peak_nm
         ),
         from_tables=False,
     ),
