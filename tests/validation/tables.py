@@ -174,9 +174,9 @@ def _least_jerk_at(
 # order of Table 9.3's peaks; where it says "significantly", "almost the same" or "no great
 # difference" the test is written beside the name (10 % for "significantly" on a time, a
 # relative one, since the thesis's is 2.2x). Each must hold on the thesis's own numbers
-# (thesis_results(), tested). One statement is left out for
-# that reason: "2500 N/m generates the minimum jerk in the 2nd and 3rd gear" holds for 2nd
-# gear, but Table 9.3's 3rd gear has its least jerk at 1500 (1.26 against 1.27 m/s3).
+# (thesis_results(), tested), and one statement is left out for that reason: "2500 N/m
+# generates the minimum jerk in the 2nd and 3rd gear" holds for 2nd gear, but Table 9.3's
+# 3rd gear has its least jerk at 1500 (1.26 against 1.27 m/s3).
 ORDERINGS: list[Ordering] = [
     _fitted(
         "Table 9.5: the 100 Nm/rad spring gives a larger torque peak than 2500",
