@@ -771,7 +771,35 @@ def test_the_program_keeps_a_finished_runs_exit_code_through_its_shutdown(
     )
     assert proc.returncode == EXIT_OK, proc.stderr
     assert "Traceback" not in proc.stderr and "KeyboardInterrupt" not in proc.stderr
+    assert "the shutdown after the command took over" not in proc.stderr
     assert read(out).finished
+
+
+def test_a_shutdown_that_hangs_ends_with_the_commands_exit_code() -> None:
+    # A thread that never ends (a driver's, say) would keep the interpreter's shutdown
+    # waiting for good, with the stop signals ignored after a run: the program ends itself
+    # after its grace time, with the command's own code and one line saying why.
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import sys, threading, time\n"
+        "import bench.cli, bench.main\n"
+        "bench.main.EXIT_GRACE_S = 0.5\n"
+        "def command():\n"
+        "    threading.Thread(target=time.sleep, args=(3600,)).start()  # not a daemon\n"
+        "    raise SystemExit(4)\n"
+        "bench.cli.app = command\n"
+        "bench.main.main()\n"
+    )
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 4, proc.stderr
+    assert "the shutdown after the command took over 0.5 s" in proc.stderr
+    assert time.monotonic() - t0 < 60.0  # not the thread's hour
 
 
 def test_a_ctrl_c_while_the_program_loads_is_one_line_and_exit_130(
