@@ -19,8 +19,9 @@ import sys
 import threading
 import time
 
-# The longest the interpreter's shutdown may take after a command (it takes well under a
-# second; a dask cluster's close a few). Past it the process exits with the command's code.
+# The longest the interpreter's shutdown may take after a command, with room for a slow
+# one (closing a dask cluster, flushing a Rerun stream); past it the process exits anyway
+# with the command's code.
 EXIT_GRACE_S = 30.0
 
 
