@@ -1,4 +1,4 @@
-"""Physics checks on the powertrain: energy, steady state, step-size convergence."""
+"""Physics checks on the powertrain: energy, steady state, step-size convergence, jerk."""
 
 from __future__ import annotations
 
@@ -159,3 +159,30 @@ def test_is_cached_asks_the_index_numba_will_load(
         f.write(pickle.dumps((b"another source", {"key": "overload"})))
     monkeypatch.setattr(index, "_index_path", str(stale))
     assert not is_cached()  # an index of another (or touched) source file
+
+
+def test_jerk_of_a_fast_halfshaft_torque_step_is_the_closed_form() -> None:
+    # Eq. 4.34 from eq. 4.4 differentiated: with the vehicle at rest and the tyre untwisted,
+    # a half-shaft torque dT that the hub has not followed yet accelerates the hub by
+    # dT / J_h, and the tyre damper passes c_4 of that on: j = r_w c_4 dT / (J_v J_h).
+    from sim.powertrain import jerk
+
+    p = L.pack(Params())
+    y = np.zeros(L.NX)
+    dt = 20.0  # Nm
+    y[L.TH_DOUT] = dt / p[L.K3]
+    expected = p[L.RW] * p[L.C4] * dt / (p[L.J_V] * p[L.J_H])
+    assert jerk(y, p) == pytest.approx(expected, rel=1e-9)
+    assert expected == pytest.approx(0.1694 * dt, rel=1e-3)  # Table 10.1's values
+
+
+def test_jerk_channel_is_the_second_derivative_of_the_vehicle_speed() -> None:
+    # The analytic jerk (not differenced) against the recorded vehicle speed differenced
+    # twice, over the whole Fig. 9.5 upshift: the two agree where the speed is smooth.
+    res = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0))
+    t, v, j = res.channels["t"], res.channels["v_vehicle"], res.channels["jerk"]
+    differenced = np.gradient(np.gradient(v, t), t)
+    scale = float(np.max(np.abs(j)))
+    assert scale > 1.0
+    assert np.percentile(np.abs(differenced - j), 99) < 0.005 * scale
+    assert float(np.max(np.abs(differenced))) == pytest.approx(scale, rel=0.02)
