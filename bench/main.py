@@ -6,9 +6,12 @@ The commands are bench.cli's typer app; this adds how the process itself starts 
 - after a run, the signals that could change its exit code (Ctrl-C, SIGTERM, SIGHUP,
   SIGQUIT) are ignored through the interpreter's shutdown (bench.run.operator_signals,
   with HOLD_TO_EXIT set here), and after any other command Ctrl-C is;
-- so that a shutdown which hangs (a driver's thread that never ends, a stuck exit hook)
-  cannot keep the process for good with those signals ignored, it ends EXIT_GRACE_S
-  after the command with the command's own exit code and one line saying so.
+- so that a shutdown which hangs (a thread that never ends, a stuck exit hook) does not
+  keep the process with those signals ignored, it ends EXIT_GRACE_S after the command
+  with the command's own exit code and one line saying so. A hang later in Python's
+  finalization (an object's __del__ as the modules are torn down), once daemon threads
+  are frozen, is not covered: SIGKILL ends that. The devices are closed inside the
+  command, so their drivers' finalizers have nothing left to do.
 """
 
 from __future__ import annotations
@@ -19,9 +22,10 @@ import sys
 import threading
 import time
 
-# The longest the interpreter's shutdown may take after a command, with room for a slow
-# one (closing a dask cluster, flushing a Rerun stream); past it the process exits anyway
-# with the command's code.
+# The longest the interpreter's shutdown may take after a command. The commands close
+# what they open (devices, recordings, a dask cluster, a Rerun stream) before they return;
+# this is for the libraries' leftover exit hooks. Past it the process exits anyway with
+# the command's code.
 EXIT_GRACE_S = 30.0
 
 
@@ -37,13 +41,13 @@ def _end_within(grace_s: float, code: int) -> None:
 
     def force() -> None:
         time.sleep(grace_s)
-        try:
-            sys.stderr.write(
-                f"harpoon-bench: the shutdown after the command took over {grace_s:g} s "
-                f"(a thread or exit hook that does not end); exiting with {code}\n"
-            )
-            sys.stderr.flush()
-        except Exception:  # stderr gone: the exit matters, not the line
+        line = (
+            f"harpoon-bench: the shutdown after the command took over {grace_s:g} s "
+            f"(a thread or exit hook that does not end); exiting with {code}\n"
+        )
+        try:  # straight to fd 2: sys.stderr's lock may be held by what hangs
+            os.write(2, line.encode())
+        except OSError:  # stderr gone: the exit matters, not the line
             pass
         os._exit(code)
 
@@ -66,6 +70,9 @@ def main() -> None:
     except SystemExit as ended:
         code = _exit_code(ended.code)
         raise
+    except KeyboardInterrupt:  # one that slipped past the command's own handling
+        code = 130
+        raise
     finally:
         # The command is over, its exit code decided: the process only exits now, and a
         # Ctrl-C there (the interpreter's shutdown, a few hundred ms) would add a traceback
@@ -74,6 +81,10 @@ def main() -> None:
         # EXIT_GRACE_S. This is the process's own entry point: not for in-process use,
         # which it would leave so.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:  # what the command printed is out before a forced exit could drop it
+            sys.stdout.flush()
+        except (OSError, ValueError):  # a closed pipe: Python's own exit says so
+            pass
         _end_within(EXIT_GRACE_S, code)
 
 

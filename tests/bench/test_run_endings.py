@@ -775,13 +775,22 @@ def test_the_program_keeps_a_finished_runs_exit_code_through_its_shutdown(
     assert read(out).finished
 
 
-def test_a_shutdown_that_hangs_ends_with_the_commands_exit_code() -> None:
+@pytest.mark.parametrize(
+    ("ending", "code"),
+    [
+        ("raise SystemExit(4)", 4),
+        ("raise SystemExit(None)", 0),
+        ("raise SystemExit('a message')", 1),
+        ("raise RuntimeError('a bug')", 1),
+        ("return", 0),
+    ],
+)
+def test_a_shutdown_that_hangs_ends_with_the_commands_exit_code(ending: str, code: int) -> None:
     # A thread that never ends (a driver's, say) would keep the interpreter's shutdown
     # waiting for good, with the stop signals ignored after a run: the program ends itself
     # after its grace time, with the command's own code and one line saying why.
     import subprocess
     import sys
-    import time
 
     script = (
         "import sys, threading, time\n"
@@ -789,17 +798,17 @@ def test_a_shutdown_that_hangs_ends_with_the_commands_exit_code() -> None:
         "bench.main.EXIT_GRACE_S = 0.5\n"
         "def command():\n"
         "    threading.Thread(target=time.sleep, args=(3600,)).start()  # not a daemon\n"
-        "    raise SystemExit(4)\n"
+        f"    {ending}\n"
         "bench.cli.app = command\n"
         "bench.main.main()\n"
     )
-    t0 = time.monotonic()
     proc = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )  # without the grace: the thread's hour, and the timeout fails the test
+    assert proc.returncode == code, proc.stderr
+    assert f"took over 0.5 s (a thread or exit hook that does not end); exiting with {code}" in (
+        proc.stderr
     )
-    assert proc.returncode == 4, proc.stderr
-    assert "the shutdown after the command took over 0.5 s" in proc.stderr
-    assert time.monotonic() - t0 < 60.0  # not the thread's hour
 
 
 def test_a_ctrl_c_while_the_program_loads_is_one_line_and_exit_130(

@@ -176,6 +176,32 @@ def test_jerk_of_a_fast_halfshaft_torque_step_is_the_closed_form() -> None:
     assert expected == pytest.approx(0.1694 * dt, rel=1e-3)  # Table 10.1's values
 
 
+def test_jerk_is_the_rate_of_change_of_the_vehicle_acceleration() -> None:
+    # At 20 m/s with the tyre and half shaft twisted and the hub accelerating, every term
+    # counts (tyre spring, tyre damper, the road load's rise with speed): jerk() is
+    # r_w d(w_v')/dt along the state's own motion, eq. 4.4's acceleration differenced.
+    from sim.powertrain import jerk, road_load, t_halfshaft, t_tire
+
+    p = L.pack(Params())
+    y = np.zeros(L.NX)
+    w = 20.0 / p[L.RW]
+    y[L.W_V], y[L.W_H], y[L.W_DOUT] = w, w + 0.3, w + 0.5
+    y[L.TH_H] = 150.0 / p[L.K4]  # the tyre carries 150 Nm
+    y[L.TH_DOUT] = y[L.TH_H] + 400.0 / p[L.K3]  # the half shaft 400 Nm
+
+    def accel(z: np.ndarray) -> float:  # eq. 4.4
+        return float((t_tire(z, p) - road_load(z[L.W_V], p)) / p[L.J_V])
+
+    rate = np.zeros(L.NX)
+    rate[L.TH_H], rate[L.TH_V] = y[L.W_H], y[L.W_V]
+    rate[L.W_H] = (t_halfshaft(y, p) - t_tire(y, p)) / p[L.J_H]  # eq. 4.3
+    rate[L.W_V] = accel(y)
+    h = 1e-6
+    differenced = p[L.RW] * (accel(y + h * rate) - accel(y - h * rate)) / (2 * h)
+    # The drag term is 5e-5 of it here: the tolerance is well inside that.
+    assert jerk(y, p) == pytest.approx(differenced, rel=1e-6)
+
+
 def test_jerk_channel_is_the_second_derivative_of_the_vehicle_speed() -> None:
     # The analytic jerk (not differenced) against the recorded vehicle speed differenced
     # twice, over the whole Fig. 9.5 upshift: the two agree where the speed is smooth.
@@ -185,4 +211,5 @@ def test_jerk_channel_is_the_second_derivative_of_the_vehicle_speed() -> None:
     scale = float(np.max(np.abs(j)))
     assert scale > 1.0
     assert np.percentile(np.abs(differenced - j), 99) < 0.005 * scale
+    assert np.max(np.abs(differenced - j)) < 0.02 * scale
     assert float(np.max(np.abs(differenced))) == pytest.approx(scale, rel=0.02)
