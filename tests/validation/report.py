@@ -69,7 +69,7 @@ def build(results: dict[Row, ShiftMetrics] | None = None) -> str:
     n_ok = n_peak = n_time = 0
     for row in ROWS:
         m = results[row]
-        n_peak += m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL)
+        n_peak += _peak_within(row, m)
         n_time += m.engaged and within(m.engaging_time_s, row.time_s, TIME_TOL)
         ok = row_within(row, m)
         n_ok += ok
@@ -170,6 +170,11 @@ def _alignment(results: dict[Row, ShiftMetrics]) -> list[str]:
     return lines
 
 
+def _peak_within(row: Row, m: ShiftMetrics) -> bool:
+    """The row engaged with its torque peak within the tolerance of the thesis's."""
+    return bool(m.engaged and within(m.torque_peak_nm, row.peak, PEAK_TOL))
+
+
 def _uni_within(row: uni.Row) -> str:
     """'yes' / 'no' for a held unilateral row, '-' for one shown only (jerk)."""
     tol = uni.tolerance(row)
@@ -181,9 +186,7 @@ def _uni_within(row: uni.Row) -> str:
 def _in_short(results: dict[Row, ShiftMetrics]) -> list[str]:
     """The counts of both studies and what they say, at the top."""
     both = sum(row_within(r, m) for r, m in results.items())
-    peaks = sum(
-        m.engaged and within(m.torque_peak_nm, r.peak, PEAK_TOL) for r, m in results.items()
-    )
+    peaks = sum(_peak_within(r, m) for r, m in results.items())
     held = sum(o.holds(results) for o in ORDERINGS)
     u_marks = [_uni_within(r) for r in uni.ROWS]
     u_held = sum(o.on(uni.model_values) for o in uni.ORDERINGS)
@@ -192,7 +195,7 @@ def _in_short(results: dict[Row, ShiftMetrics]) -> list[str]:
         m.torque_peak_nm for r, m in results.items() if (r.table, r.k_rg) == ("9.5", 2500.0)
     )
     fig63 = _fig_6_3_peaks(0)
-    t93_peaks = sum(m.engaged and within(m.torque_peak_nm, r.peak, PEAK_TOL) for r, m in t93)
+    t93_peaks = sum(_peak_within(r, m) for r, m in t93)
     return [
         "## In short",
         "",
