@@ -15,7 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from bench.term import ResultConsole, echo, error_text, output_problem
-from sim import ParameterError, Params, Result, Scenario, load_params, simulate
+from sim import ParameterError, Params, Result, Scenario, SimulationError, load_params, simulate
 from sim.params import override
 
 app = typer.Typer(
@@ -142,9 +142,13 @@ def simulate_cmd(
         ),
     ] = None,
     profile: Annotated[
-        Profile,
-        typer.Option("--profile", help="Torque profile: step (eq. 5.1) or bump (eq. 9.27)."),
-    ] = Profile.step,
+        Profile | None,
+        typer.Option(
+            "--profile",
+            help="Torque profile: step (eq. 5.1) or bump (eq. 9.27) \\[default: step].",
+            show_default=False,
+        ),
+    ] = None,
     demand_torque: Annotated[
         float | None,
         typer.Option(
@@ -193,7 +197,12 @@ def simulate_cmd(
     firing to 0.2 s after lock-up, the engaging time, and the speed difference at firing.
 
     An engagement that fails (a unilateral sleeve slower than the dog gear, a speed
-    difference too small to open the guide ring) is reported with its reason.
+    difference too small to open the guide ring) is reported with its reason. A phase the
+    run ended inside is marked (JSON: "complete": false).
+
+    --json with --path: the top level has engaged (every shift), the largest torque peak
+    and jerk, and the summed engaging and shifting times; each shift's own figures and
+    phases are under "shifts".
     """
     # Checked before the run, so a typo does not cost the simulation and a failure
     # leaves neither file.
@@ -211,6 +220,23 @@ def simulate_cmd(
             raise ParameterError(
                 "--path/--from-gear/--to-gear: the rig has one gear; leave them out"
             )
+        if path is not None and (from_gear is not None or to_gear is not None):
+            raise ParameterError("--path replaces --from-gear and --to-gear; give one or the other")
+        vehicle_only = [
+            name
+            for name, given in (
+                ("--profile", profile is not None),
+                ("--no-restore", no_restore),
+                ("--demand-torque-nm", demand_torque is not None),
+                ("--torque-phase-s", torque_phase is not None),
+            )
+            if given
+        ]
+        if rig and vehicle_only:
+            raise ParameterError(
+                f"{', '.join(vehicle_only)}: the vehicle's shift control (SHIFT phases I and "
+                "V) only; the rig's motor stays under its speed controller"
+            )
         if not rig and direction is not None:
             raise ParameterError(
                 "--direction: the vehicle's shift control sets the direction; it is for "
@@ -222,21 +248,25 @@ def simulate_cmd(
         elif path is not None:
             gears = _parse_path(path)
         else:
-            gears = (from_gear or 1, to_gear or 2)
+            gears = (1 if from_gear is None else from_gear, 2 if to_gear is None else to_gear)
         scenario = Scenario(
             gears=gears,
             motor_rpm=motor_rpm if motor_rpm is not None else (500.0 if rig else 1800.0),
             topology=topology.value,
             synchronizer=synchronizer.value,
             direction=(direction or Direction.sleeve_faster).value,
-            profile=profile.value,
+            profile=(profile or Profile.step).value,
             restore=not no_restore,
             params=params,
         )
     except ParameterError as exc:
         _fail(str(exc))
         return
-    result = _run_with_progress(scenario, quiet=as_json)
+    try:
+        result = _run_with_progress(scenario, quiet=as_json)
+    except SimulationError as exc:
+        console.print(error_text(f"simulation failed: {exc}"))
+        raise typer.Exit(1) from None
     summary = result.summary()
     if as_json:
         if len(result.shifts) == 1:
@@ -258,7 +288,7 @@ def simulate_cmd(
                 else " -> ".join(str(g) for g in scenario.gears)
                 + f" at {scenario.motor_rpm:g} rpm, {scenario.synchronizer}"
             )
-            plot_result(result, plot, title=title)
+            plot_result(result, plot, title=title, unilateral=scenario.synchronizer == "unilateral")
             console.print(f"plot written to {plot}")
     except OSError as exc:
         _fail(f"cannot write {exc.filename}: {exc.strerror}")
@@ -355,7 +385,7 @@ def _print_summary(result: Result) -> None:
             )
         else:
             table.add_row("max |jerk| at engagement", _fmt(s.max_jerk_mps3, "m/s3"))
-            table.add_row("half-shaft torque peak at engagement", _fmt(s.torque_peak_nm, "Nm"))
+            table.add_row("half-shaft torque peak at engagement *", _fmt(s.torque_peak_nm, "Nm"))
             table.add_row("engaging time", _fmt(s.engaging_time_s, "ms", 1e3, 1))
             table.add_row("shifting time", _fmt(s.shift_time_s, "s", 1.0, 3))
         out.print(table)
@@ -367,11 +397,16 @@ def _print_summary(result: Result) -> None:
         for ph in s.phases:
             phases.add_row(
                 ph.name,
-                _fmt(ph.duration_s, "ms", 1e3, 1),
+                _fmt(ph.duration_s, "ms", 1e3, 1) + ("" if ph.complete else " (run ended)"),
                 _fmt(ph.torque_peak_nm, "Nm"),
                 _fmt(ph.max_jerk_mps3, "m/s3"),
             )
         out.print(phases)
+    if any(s.torque_channel != "t_sensor" for s in result.shifts):
+        out.print(
+            "* from lock-up over the next 0.2 s, net of the torque the restoration passes "
+            "through a rigid driveline (simulate --help)"
+        )
     seq = " ".join(e.value for e in result.events if e.kind == "stage")
     out.print(f"stages: {seq}")
 

@@ -15,8 +15,12 @@ from sim import Result
 RPM = 30.0 / np.pi
 
 
-def plot_result(result: Result, path: Path, title: str = "") -> None:
-    """Draw speeds, torques, sleeve travel and stage/phase against time into a PNG."""
+def plot_result(result: Result, path: Path, title: str = "", unilateral: bool = False) -> None:
+    """Draw speeds, torques, sleeve travel and stage/phase against time into a PNG.
+
+    unilateral: the stage channel holds the unilateral phases 1-7 (ch. 4.3), not the
+    bilateral stages 0-6 with sub-states (Table 9.1).
+    """
     c = result.channels
     t = c["t"]
     fig, panels = plt.subplots(
@@ -58,7 +62,10 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
     ax[1].set_ylim(-lim, lim)
     ax[1].axhline(0.0, color="0.5", lw=0.5)
     ax[1].set_ylabel("speed difference (rpm)")
-    ax[1].legend(fontsize=8)
+    if labelled:
+        ax[1].legend(fontsize=8)
+    else:  # no engagement started: nothing to zoom on
+        ax[1].text(0.5, 0.5, "no engagement started", transform=ax[1].transAxes, ha="center")
     ax = [ax[0], *ax[2:]]
     if rig:
         ax[1].plot(t, c["t_sensor"], label="torque-sensor shaft (what the rig measures)")
@@ -74,7 +81,6 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
         ax2 = ax[2].twinx()
         ax2.plot(t, c["jerk"], color="tab:red", lw=0.6)
         ax2.set_ylabel("jerk (m/s3)", color="tab:red")
-    unilateral = any(e.kind == "stage" and e.value == "7" for e in result.events)
     ax[3].step(
         t,
         c["stage"] + 0.25 * (c["substate"] - 2) * (c["substate"] > 0),
@@ -84,11 +90,20 @@ def plot_result(result: Result, path: Path, title: str = "") -> None:
         ax[3].step(t, c["phase"], label="SHIFT phase")
     ax[3].set_ylabel("stage / phase")
     ax[3].set_xlabel("time (s)")
-    ax[3].legend(fontsize=8)
+    band = "valve fired to lock-up" if rig else "engagement: phase IV start to lock-up"
+    first = True
     for s in result.shifts:
         for a in panels:  # not the jerk twin axis, which would cover the travel curve
             if np.isfinite(s.lock_s):
-                a.axvspan(s.engage_start_s, s.lock_s, color="0.9", zorder=-1)
+                a.axvspan(
+                    s.engage_start_s,
+                    s.lock_s,
+                    color="0.9",
+                    zorder=-1,
+                    label=band if first and a is panels[-1] else None,
+                )
+        first = first and not np.isfinite(s.lock_s)
+    ax[3].legend(fontsize=8)
     if title:
         fig.suptitle(title)
     fig.savefig(path, dpi=100)

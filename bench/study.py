@@ -85,7 +85,9 @@ PHASE_METRICS = tuple(
 )
 METRICS = RUN_METRICS + PHASE_METRICS
 DEFAULT_METRICS = ("torque_peak_nm", "max_jerk_mps3", "engaging_time_s", "shift_time_s")
-CHANNELS = (*(name for name, _ in L.CHANNELS), "t_sensor", "w_brake")
+VEHICLE_CHANNELS = tuple(name for name, _ in L.CHANNELS)
+RIG_CHANNELS = tuple(name for name, _, _ in L.RIG_CHANNELS)
+CHANNELS = (*VEHICLE_CHANNELS, *(c for c in RIG_CHANNELS if c not in VEHICLE_CHANNELS))
 
 
 class StudyFileError(ValueError):
@@ -271,6 +273,17 @@ class StudyFile(FileModel):
             problem = _scenario_type_problem(key, value)
             if problem:
                 raise ValueError(problem)
+        # The rig's channels are not the vehicle's (sim.layout.RIG_CHANNELS): a channel the
+        # topology has not got would be missing from every point's NPZ.
+        if not any(f.name == "scenario.topology" for f in self.factor):
+            topology = self.scenario.get("topology", "vehicle")
+            known = RIG_CHANNELS if topology == "rig" else VEHICLE_CHANNELS
+            for c in self.outputs.channels:
+                if c not in known:
+                    raise ValueError(
+                        f"outputs.channels: {c!r} is not a channel of the {topology} "
+                        f"topology; its channels: {', '.join(known)}"
+                    )
         return self
 
 

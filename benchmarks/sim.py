@@ -10,7 +10,7 @@
    step, as in the kernel, so both integrate the same hybrid model.
 3. The first simulate() call in a fresh process with the numba cache warm.
 4. The unilateral variant (1->2 upshift) and the rig topology (one unilateral engagement
-   done the bench's way, stepped through the Plant in 1 ms ticks), in ms per simulated
+   done the bench's way, stepped through the Plant in 5 ms ticks), in ms per simulated
    second and as a ratio to the bilateral vehicle upshift of 1.
 
 The last line printed is one JSON object with the figures.

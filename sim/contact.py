@@ -6,6 +6,14 @@ import math
 
 from sim.jit import inline
 
+# Numerical regularisation shared by both synchronizer variants (docs/model.md,
+# "Regularisation"), not physical parameters:
+# relative speed (rad/s) over which flat-face friction mu_sg F_a R_m reaches its full value
+# (tanh(w / W_EPS): Coulomb friction without a sign jump at zero sliding speed);
+W_EPS = 0.01
+# axial speed (m/s) below which a chamfer contact counts as not sliding (App. B, V = 0).
+V_EPS = 1e-5
+
 
 @inline
 def step(q: float, q0: float, q1: float, h0: float, h1: float) -> float:

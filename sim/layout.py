@@ -91,6 +91,25 @@ CHANNELS: tuple[tuple[str, str], ...] = (
     ("w_hub", "rad/s"),  # wheel hub; on the rig, the brake shaft the encoder is on
 )
 NCH = len(CHANNELS)
+# The rig topology's channels, as (name, recorded slot, unit): the vehicle slots it reuses
+# (pack() below) under the rig's names; what has no meaning on the rig (the other gears,
+# the SHIFT phase, the vehicle and its jerk) is left out.
+RIG_CHANNELS: tuple[tuple[str, str, str], ...] = (
+    ("t", "t", "s"),
+    ("w_motor", "w_motor", "rad/s"),
+    ("w_input", "w_input", "rad/s"),
+    ("w_sleeve", "w_sleeve", "rad/s"),
+    ("w_ring1", "w_ring1", "rad/s"),
+    ("w_dog1", "w_dog1", "rad/s"),
+    ("t_sensor", "t_outshaft", "Nm"),  # output shaft + rigid coupling + sensor shaft
+    ("t_coupling_out", "t_halfshaft", "Nm"),  # flexible coupling sensor shaft -> brake
+    ("x_sleeve", "x_sleeve", "m"),
+    ("t_motor", "t_motor", "Nm"),
+    ("stage", "stage", "-"),
+    ("substate", "substate", "-"),
+    ("ring_deflection", "ring_deflection", "rad"),
+    ("w_brake", "w_hub", "rad/s"),  # the brake shaft the encoder is on
+)
 
 # Event codes.
 EV_STAGE, EV_PHASE, EV_LOCK, EV_NUDGE = 1, 2, 3, 4

@@ -362,13 +362,23 @@ class Control(_Validated):
     torque_phase_s: float = _p(0.25, "t_q1", "s", source="ch. 9.4.1")
     speed_phase_s: float = _p(0.10, "t'_q1", "s", source="ch. 9.4.2")
     dspeed_rpm: float = _p(10.0, "Delta theta-dot", "rpm", source="ch. 9.5 (10 rpm)")
-    torque_limit_nm: float = _p(100.0, "T_max", "Nm", source="ch. 6.4 (100 Nm)")
+    torque_limit_nm: float = _p(100.0, "T_max", "Nm", source="ch. 6.4, Fig. 6.7 (100 Nm)")
     kp_nms_per_rad: float = _a("kp_nms_per_rad", "K_p", "Nm s/rad")
     ki_nm_per_rad: float = _a("ki_nm_per_rad", "K_i", "Nm/rad", lo_open=False)
     nudge_torque_nm: float = _a("nudge_torque_nm", "T_nudge", "Nm", lo_open=False)
     nudge_after_s: float = _a("nudge_after_s", "t_nudge", "s")
     nudge_speed_rpm: float = _a("nudge_speed_rpm", "Delta omega_nudge", "rpm")
     lock_speed_tol_rad_s: float = _a("lock_speed_tol_rad_s", "omega_lock", "rad/s")
+
+    def __post_init__(self) -> None:
+        _Validated.__post_init__(self)
+        if self.demand_torque_nm > self.torque_limit_nm:
+            # The run starts quasi-steady under T (sim/scenario.py): a T the motor cannot
+            # give would start it with a torque the clamp then takes away, a false shock.
+            raise ParameterError(
+                f"control.demand_torque_nm = {self.demand_torque_nm}: must not exceed the "
+                f"motor torque limit control.torque_limit_nm = {self.torque_limit_nm} Nm"
+            )
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,6 +31,8 @@ class PhaseMetrics:
     end_s: float
     torque_peak_nm: float
     max_jerk_mps3: float
+    # False when the run ended before the phase did: its figures are those up to the end.
+    complete: bool = True
 
     @property
     def duration_s(self) -> float:
@@ -91,6 +93,7 @@ class ShiftMetrics:
                     "torque_peak_nm": _num(ph.torque_peak_nm),
                     "max_jerk_mps3": _num(ph.max_jerk_mps3),
                     "duration_s": _num(ph.duration_s),
+                    "complete": ph.complete,
                 }
                 for ph in self.phases
             },
@@ -332,7 +335,7 @@ def shift_metrics(
             if a_name == "0":
                 continue
             tp, jm = _window_stats(t, torque, jerk, a, b)
-            phases.append(PhaseMetrics(a_name, a, b, tp, jm))
+            phases.append(PhaseMetrics(a_name, a, b, tp, jm, complete=b_name is not None))
         t_iv = starts.get("IV", float("nan"))
         t_lock = (
             next((lt for lt in lock_ev if lt >= t_iv), float("nan"))

@@ -113,11 +113,24 @@ def simulate_rig(
     def follow() -> None:
         plant.command(motor_speed_rpm=(plant._y[L.W_H] - dw) * 30.0 / math.pi)
 
-    def settled() -> bool:
-        return abs(plant._y[L.W_H] - plant._y[L.W_M] - dw) < tol
+    # Settled as the bench's set_dspeed step takes it (bench/sequencer.py): within the
+    # tolerance without a break for settle_s, not at the first pass of the speed loop's
+    # overshoot.
+    since = [math.nan]
 
-    run_for(_SPEED_TIMEOUT_S, settled, follow)
-    run_for(scenario.settle_s, each=follow)
+    def settled() -> bool:
+        if abs(plant._y[L.W_H] - plant._y[L.W_M] - dw) >= tol:
+            since[0] = math.nan
+            return False
+        if math.isnan(since[0]):
+            since[0] = plant.t_s
+        return plant.t_s - since[0] >= scenario.settle_s - 1e-12
+
+    if not run_for(_SPEED_TIMEOUT_S + scenario.settle_s, settled, follow):
+        raise SimulationError(
+            f"the drive did not hold the speed difference within {_SPEED_TOL_RPM} rpm for "
+            f"{scenario.settle_s:g} s within {_SPEED_TIMEOUT_S + scenario.settle_s:g} s"
+        )
     mark("fire")
     t_fire = plant.t_s
     locked = _fire(plant, scenario, every, run_n)
@@ -132,15 +145,15 @@ def simulate_rig(
     if locked:
         run_for(scenario.tail_s)
     mark("end")
-    channels = recorded_channels(rec, k)
-    units = dict(L.CHANNELS)
-    # What the rig measures, under the rig's names: the torque-sensor shaft carries the
-    # output-shaft slot, the brake the hub slot (sim.layout.pack).
-    channels["t_sensor"], units["t_sensor"] = channels["t_outshaft"], "Nm"
-    channels["w_brake"], units["w_brake"] = channels["w_hub"], "rad/s"
+    slots = recorded_channels(rec, k)
+    metrics = _metrics(slots, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)
+    # What the rig has, under the rig's names (sim.layout.RIG_CHANNELS): the torque-sensor
+    # shaft carries the output-shaft slot, the brake the hub slot (sim.layout.pack).
+    channels = {name: slots[slot] for name, slot, _ in L.RIG_CHANNELS}
+    units = {name: unit for name, _, unit in L.RIG_CHANNELS}
     events = sorted(plant.events() + steps, key=lambda e: e.t_s)
     res = Result(channels=channels, units=units, events=events)
-    res.shifts = [_metrics(channels, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)]
+    res.shifts = [metrics]
     return res
 
 

@@ -102,11 +102,25 @@ class Scenario:
         return 1 if self.topology == "rig" else len(self.gears) - 1
 
     @property
+    def shift_budget_s(self) -> float:
+        """Time one shift may take: phases I and V (t_q1 each), III (t'_q1), II and IV.
+
+        II (the sleeve back to neutral, ~50 ms) and IV (up to one tooth pitch of relative
+        rotation, 0.75 s at 10 rpm, plus the sleeve's travel) get 1 s between them.
+        """
+        c = self.params.control
+        return 2.0 * c.torque_phase_s + c.speed_phase_s + 1.0
+
+    @property
     def duration_s(self) -> float:
-        """Upper bound on simulated time; the run stops earlier once the last shift is done."""
+        """Upper bound on simulated time; the run stops earlier once the last shift is done.
+
+        Each shift gets spacing_s or its budget, whichever is longer (a later shift starts
+        only once the one before has ended), and the last one 1 s more.
+        """
         if self.max_duration_s > 0.0:
             return self.max_duration_s
-        return self.lead_s + self.n_shifts * self.spacing_s + 1.0
+        return self.lead_s + self.n_shifts * max(self.spacing_s, self.shift_budget_s) + 1.0
 
     def shift_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Target gear (0-based) and earliest start time of each shift, for the kernel."""

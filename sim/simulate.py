@@ -27,13 +27,20 @@ ALIGNMENTS = ("fixed", "random")
 
 
 class SimulationError(RuntimeError):
-    """The integration failed (state not finite): the step is too large for the contacts."""
+    """The simulation cannot go on: a non-finite state, or a rig step that never completed."""
 
 
-def check_finite(y: np.ndarray, t: float) -> None:
+def check_finite(y: np.ndarray, t: float, dt: float) -> None:
     """Raise SimulationError if the state has become non-finite."""
     if not math.isfinite(y.sum()):  # any inf or nan makes the sum non-finite
-        raise SimulationError(f"the state became non-finite by t = {t:.4f} s: reduce numerics.dt_s")
+        # Semi-implicit Euler is stable for omega dt < 2 on every spring-inertia pair (and
+        # c dt / J < 2 on every damper): a very stiff spring or a very light inertia needs
+        # a smaller step.
+        raise SimulationError(
+            f"the state became non-finite by t = {t:.4f} s with numerics.dt_s = {dt:g} s: "
+            "the step is too large for the stiffest spring or the lightest inertia; set a "
+            "smaller [numerics] dt_s, or soften that element"
+        )
 
 
 def kernel_params(p: np.ndarray) -> tuple[float, ...]:
@@ -108,7 +115,7 @@ def simulate(scenario: Scenario, progress: Callable[[float, float], None] | None
     while done < n_total:
         n = min(chunk, n_total - done)
         t, k = run(y, d, pk, t, n, every, rec, k, ev, cnt, shift_to, shift_t)
-        check_finite(y, t)
+        check_finite(y, t, dt)
         done += n
         if progress is not None:
             progress(t, t_max)
@@ -355,7 +362,7 @@ class Plant:
                 f"rec of shape {rec.shape}: need ({L.NCH}, samples), see record_buffer()"
             )
         k = self._run(n_steps, rec, k_rec)
-        check_finite(self._y, self._t)
+        check_finite(self._y, self._t, self._p[L.DT])
         return k
 
     def advance_outputs(self, n_steps: int) -> PlantOutputs:
@@ -371,7 +378,7 @@ class Plant:
             self._t = fixed(*self._args(n_steps, self._rec, 0))[0]
         y = self._y.tolist()
         if not math.isfinite(sum(y)):
-            check_finite(self._y, self._t)
+            check_finite(self._y, self._t, self._p[L.DT])
         return self._outputs(y)
 
     def _run(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from sim.contact import chamfer_force, impact
+from sim.contact import V_EPS, W_EPS, chamfer_force, impact
 from sim.jit import inline
 from sim.layout import (
     CA,
@@ -95,11 +95,6 @@ from sim.unilateral import (
     sync_torques_u,
 )
 
-# Relative speed (rad/s) over which flat-face friction reaches its full value.
-_W_EPS = 0.01
-# Axial speed (m/s) below which a chamfer contact counts as not sliding (App. B, V = 0).
-_V_EPS = 1e-5
-
 
 @inline
 def _sign(v: float) -> float:
@@ -162,12 +157,12 @@ def sync_torques(y, d, p):
     if mode == M_RCHAM:
         # S1 = side; chamfer kinematics xdot = (w_s - w_r) R_out cot(beta) (ch. 9.2).
         xdot = -side * p[COT_R] * dphi
-        ft = chamfer_force(fa, p[CA], xdot, p[MUS], p[TAN_BR], _V_EPS) * p[RM]
+        ft = chamfer_force(fa, p[CA], xdot, p[MUS], p[TAN_BR], V_EPS) * p[RM]
         ts -= side * ft  # eq. 9.10
         tr += side * ft  # eq. 9.11
     elif mode == M_RHEAD:
         # Prong sliding on the ring's flat head face (friction mu_sg, as eqs. 4.16-4.17).
-        fr = p[MUSG] * fm * math.tanh(dphi / _W_EPS)
+        fr = p[MUSG] * fm * math.tanh(dphi / W_EPS)
         ts -= fr
         tr += fr
     if x > p[X1] + 2.0 * p[DL]:
@@ -181,11 +176,11 @@ def sync_torques(y, d, p):
     if mode == M_DCHAM:
         # S3 = -side; chamfer kinematics xdot = (w_s - w_g) R_out cot(beta).
         xdot = side * p[COT_D] * du
-        ft = chamfer_force(fa, p[CA], xdot, p[MUS2], p[TAN_BD], _V_EPS) * p[RM]
+        ft = chamfer_force(fa, p[CA], xdot, p[MUS2], p[TAN_BD], V_EPS) * p[RM]
         ts += side * ft  # eq. 9.17
         tg -= side * ft  # eq. 9.19
     elif mode == M_DHEAD:
-        fr = p[MUSG] * fm * math.tanh(du / _W_EPS)
+        fr = p[MUSG] * fm * math.tanh(du / W_EPS)
         ts -= fr
         tg += fr
     if x > p[X2] + 2.0 * p[DL] and side != 0.0:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-from sim.contact import chamfer_force, impact, step
+from sim.contact import V_EPS, W_EPS, chamfer_force, impact, step
 from sim.jit import inline
 from sim.layout import (
     CA,
@@ -84,10 +84,6 @@ from sim.layout import (
     XMAX,
 )  # fmt: skip
 
-# As in the bilateral model: flat-face friction ramps in over this relative speed (rad/s),
-# and a chamfer contact slower than this axial speed (m/s) counts as not sliding.
-_W_EPS = 0.01
-_V_EPS = 1e-5
 # The stage channel holds the phase number for this variant: 1-7, 0 in neutral.
 PHASE_LOCKED = 7
 
@@ -140,22 +136,22 @@ def sync_torques_u(y, d, p):
     tg = 0.0
     if mode == M_RCHAM:
         # Phase 2, eqs. 4.12 / 4.14; constraint of eq. 4.15.
-        ft = chamfer_force(fa, p[CA], p[COT_R] * dphi, p[MUS], p[TAN_BR], _V_EPS) * p[RM]
+        ft = chamfer_force(fa, p[CA], p[COT_R] * dphi, p[MUS], p[TAN_BR], V_EPS) * p[RM]
         ts += ft
         tr -= ft
     elif mode == M_RHEAD:
         # Pressed on the ring's front face (end of phase 1): friction as on the dog gear.
-        fr = p[MUSG] * fa * p[RM] * math.tanh(dphi / _W_EPS)
+        fr = p[MUSG] * fa * p[RM] * math.tanh(dphi / W_EPS)
         ts -= fr
         tr += fr
     elif mode == M_DHEAD:
         # Phases 3-4 on the dog-gear head face, eqs. 4.16-4.17 / 4.19-4.20 (mu_sg, erratum).
-        fr = p[MUSG] * fa * p[RM] * math.tanh(du / _W_EPS)
+        fr = p[MUSG] * fa * p[RM] * math.tanh(du / W_EPS)
         ts -= fr
         tg += fr
     elif mode == M_DCHAM:
         # Phase 5, eqs. 4.23-4.24 with c_x1 + c_x2; constraint of eq. 4.26.
-        ft = chamfer_force(fa, p[CA2], p[COT_D] * du, p[MUS2], p[TAN_BD], _V_EPS) * p[RM]
+        ft = chamfer_force(fa, p[CA2], p[COT_D] * du, p[MUS2], p[TAN_BD], V_EPS) * p[RM]
         ts += ft
         tg -= ft
     # Phases 4-6: the prong on the next ring tooth's flat flank, T_sr of eq. 4.22.

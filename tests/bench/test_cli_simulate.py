@@ -24,7 +24,26 @@ def test_simulate_json_has_the_documented_keys() -> None:
     assert data["engaged"] is True
     assert set(data["phases"]) == {"I", "II", "III", "IV", "V"}
     for ph in data["phases"].values():
-        assert set(ph) == {"torque_peak_nm", "max_jerk_mps3", "duration_s"}
+        assert set(ph) == {"torque_peak_nm", "max_jerk_mps3", "duration_s", "complete"}
+        assert ph["complete"] is True
+
+
+def test_a_long_torque_phase_is_simulated_to_its_end() -> None:
+    # The run's length follows t_q1: phases I and V of 1.2 s each are not cut off.
+    res = runner.invoke(app, ["simulate", "--json", "--torque-phase-s", "1.2"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert data["engaged"] is True and data["shift_time_s"] is not None
+    for name in ("I", "V"):
+        assert data["phases"][name]["complete"] is True
+        assert abs(data["phases"][name]["duration_s"] - 1.2) < 1e-3
+
+
+def test_an_unstable_step_is_an_error_not_a_traceback() -> None:
+    res = runner.invoke(app, ["simulate", "--spring-nm-per-rad", "3e6"])
+    assert res.exit_code == 1
+    assert "simulation failed" in res.output and "dt_s" in res.output
+    assert isinstance(res.exception, SystemExit)  # a clean exit, not the SimulationError
 
 
 def test_simulate_options_change_the_model(tmp_path: Path) -> None:
@@ -61,6 +80,15 @@ def test_simulate_rejects_bad_input(tmp_path: Path) -> None:
     assert res.exit_code == 2 and ".csv or .npz" in res.output
     res = runner.invoke(app, ["simulate", "--direction", "sleeve-slower"])  # a vehicle shift
     assert res.exit_code == 2 and "--direction" in res.output and "--topology rig" in res.output
+    res = runner.invoke(app, ["simulate", "--from-gear", "0"])
+    assert res.exit_code == 2 and "unknown gear 0" in res.output
+    res = runner.invoke(app, ["simulate", "--path", "1-2", "--from-gear", "3"])
+    assert res.exit_code == 2 and "--path replaces" in res.output
+    res = runner.invoke(app, ["simulate", "--demand-torque-nm", "150"])
+    assert res.exit_code == 2 and "torque_limit_nm = 100" in res.output
+    for opts in (["--no-restore"], ["--profile", "bump"], ["--torque-phase-s", "0.3"]):
+        res = runner.invoke(app, ["simulate", "--topology", "rig", *opts])
+        assert res.exit_code == 2 and opts[0] in res.output and "rig" in res.output, opts
     bad = tmp_path / "p.toml"
     bad.write_text("[powertrain]\nj_m = -1\n")
     res = runner.invoke(app, ["simulate", "--params", str(bad)])
@@ -76,6 +104,7 @@ def test_every_model_option_reaches_the_model() -> None:
         ["--demand-torque-nm", "60"],
         ["--torque-phase-s", "0.3"],
         ["--profile", "bump"],
+        ["--motor-rpm", "2500"],
     ):
         res = runner.invoke(app, ["simulate", "--json", *opts])
         assert res.exit_code == 0, (opts, res.output)

@@ -102,6 +102,22 @@ def test_unknown_metric_and_channel(tmp_path: Path) -> None:
     assert "outputs.channels" in msg and "t_halfshaft" in msg
 
 
+def test_a_channel_the_topology_has_not_got_is_refused(tmp_path: Path) -> None:
+    factor = '[[factor]]\nname = "control.dspeed_rpm"\nvalues = [10]\n'
+    vehicle = study_text(factor, outputs='[outputs]\nchannels = ["t_sensor"]\n')
+    msg = error(vehicle, tmp_path)
+    assert "'t_sensor' is not a channel of the vehicle topology" in msg
+    rig = (
+        '[study]\nname = "r"\n[scenario]\ntopology = "rig"\n'
+        + factor
+        + '[outputs]\nchannels = ["jerk"]\n'
+    )
+    msg = error(rig, tmp_path)
+    assert "'jerk' is not a channel of the rig topology" in msg and "t_sensor" in msg
+    ok = rig.replace('["jerk"]', '["t_sensor", "w_brake"]')
+    assert parsed(ok, tmp_path).spec.outputs.channels == ["t_sensor", "w_brake"]
+
+
 def test_bad_base_scenario_names_the_key(tmp_path: Path) -> None:
     text = BASE.replace("motor_rpm = 1500", "motor_rpm = -5") + (
         '[[factor]]\nname = "control.dspeed_rpm"\nvalues = [10]\n'

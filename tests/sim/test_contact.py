@@ -1,13 +1,18 @@
-"""Step, impact and chamfer force against their closed forms (App. A, App. B)."""
+"""Contact laws and the ring spring against closed forms (App. A, App. B, eqs. 9.6, 9.9)."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from sim import Params
+from sim import layout as L
 from sim.contact import chamfer_force, impact, step
+from sim.synchronizer import ring_spring
 
 
 @given(st.floats(0.0, 1.0))
@@ -51,3 +56,38 @@ def test_chamfer_force_three_cases_of_eq_10_3() -> None:
     assert up > fa / tb > down
     # Without friction both sliding cases reduce to P cot(beta).
     assert math.isclose(chamfer_force(fa, 0.0, xd, 0.0, tb, 1e-5), fa / tb)
+
+
+@pytest.mark.parametrize("frac", [-3.0, -1.0, -0.5, 0.0, 0.3, 0.5, 1.0, 3.0])
+def test_ring_spring_is_eq_9_6_plus_the_preload_d_of_eq_9_9(frac: float) -> None:
+    # T = k_rg delta + c_rg delta' + D T_pre, D = sign(delta) Step(|delta|, 0, theta_q1, 0, 1),
+    # T_pre = k_rg theta_rg0; inside the travel limit, so no stop contact.
+    prm = Params()
+    p = L.pack(prm)
+    sy = prm.synchronizer
+    g = 1
+    delta = frac * sy.preload_ramp_rad
+    assert abs(delta) < sy.ring_travel_rad
+    y = np.zeros(L.NX)
+    y[L.TH_GIN], y[L.W_GIN] = 0.3, 50.0
+    ig = p[L.IG1 + g]
+    y[L.TH_R + g] = y[L.TH_GIN] * ig + delta
+    y[L.W_R + g] = y[L.W_GIN] * ig + 0.2
+    k = sy.k_rg[g]
+    d = math.copysign(step(abs(delta), 0.0, sy.preload_ramp_rad, 0.0, 1.0), delta)
+    expected = k * delta + sy.c_rg * 0.2 + d * k * sy.precompression_rad
+    assert ring_spring(y, p, g) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+def test_ring_spring_adds_the_travel_stop_beyond_the_limit() -> None:
+    prm = Params()
+    p = L.pack(prm)
+    sy = prm.synchronizer
+    y = np.zeros(L.NX)
+    q = 1e-4
+    y[L.TH_R] = sy.ring_travel_rad + q  # gear 1, the input shaft at rest at 0
+    k = sy.k_rg[0]
+    spring = k * y[L.TH_R] + k * sy.precompression_rad
+    stop = impact(q, 0.0, sy.k_sr, sy.c_sr, sy.n_exp, sy.q_1)
+    assert stop > 0.0
+    assert ring_spring(y, p, 0) == pytest.approx(spring + stop, rel=1e-9)

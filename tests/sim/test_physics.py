@@ -69,8 +69,10 @@ def test_steady_state_halfshaft_torque_is_motor_torque_times_ratios_less_losses(
     plant = Plant(params, gear=gear, motor_rpm=rpm, motor_torque_nm=tm)
     for _ in range(1000):
         out = plant.step(1e-3)
-    assert out.halfshaft_torque_nm == pytest.approx(expected, rel=2e-3)
-    assert out.motor_rad_s == pytest.approx(w_m, rel=1e-3)
+    # Tight enough that each modelled loss counts: c_t alone is 0.12 % of the torque here,
+    # c_m 0.5 % (the model meets it to ~1e-12 after 1 s).
+    assert out.halfshaft_torque_nm == pytest.approx(expected, rel=1e-5)
+    assert out.motor_rad_s == pytest.approx(w_m, rel=1e-5)
 
 
 @pytest.mark.parametrize(

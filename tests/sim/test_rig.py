@@ -87,14 +87,30 @@ def test_rig_engagement_reports_the_sensor_torque_and_the_difference_at_firing()
     s = res.shifts[0]
     assert s.engaged, s.failure
     assert s.torque_channel == "t_sensor"
-    assert s.dspeed_rpm == pytest.approx(35.0, abs=3.0)
+    # The drive holds the difference before the valve fires (within 0.5 rpm for settle_s),
+    # not the first pass of its speed loop's overshoot.
+    assert s.dspeed_rpm == pytest.approx(35.0, abs=0.5)
     fire = next(e.t_s for e in res.events if e.kind == "step" and e.value == "fire")
     assert s.engage_start_s == fire
     t = res.t
     window = (t >= s.engage_start_s) & (t <= s.lock_s + 0.2)
     assert s.torque_peak_nm == pytest.approx(np.max(np.abs(res["t_sensor"][window])))
-    assert np.array_equal(res["t_sensor"], res["t_outshaft"])
     assert math.isnan(s.max_jerk_mps3)  # no vehicle on the rig
+    # The rig's channels under the rig's names; nothing the rig has not got.
+    assert set(res.channels) == {name for name, _, _ in L.RIG_CHANNELS}
+    assert not {"t_halfshaft", "t_outshaft", "w_hub", "jerk", "v_vehicle", "w_dog2"} & set(
+        res.channels
+    )
+
+
+@pytest.mark.parametrize("synchronizer", ["unilateral", "bilateral"])
+@pytest.mark.parametrize("dspeed", [10.0, 55.0])
+def test_rig_fires_at_the_speed_difference_it_set(synchronizer: str, dspeed: float) -> None:
+    prm = Params().replace(control={"dspeed_rpm": dspeed})
+    res = simulate(Scenario(topology="rig", synchronizer=synchronizer, motor_rpm=500.0, params=prm))
+    s = res.shifts[0]
+    assert s.engaged, s.failure
+    assert s.dspeed_rpm == pytest.approx(dspeed, abs=0.5)
 
 
 def test_rig_scenario_rejects_a_gear_path() -> None:

@@ -56,6 +56,69 @@ def test_engages_whether_the_sleeve_is_faster_or_slower(gears: tuple[int, int]) 
     assert (dw > 0) == up  # upshift: dog gear faster; downshift: sleeve faster
 
 
+@pytest.mark.parametrize("gears", [(1, 2), (2, 1)])
+def test_stages_keep_the_travel_bounds_of_table_9_1(gears: tuple[int, int]) -> None:
+    # Table 9.1's state constraints on x_s: stage 1 short of the ring (x_1), 2 on the ring
+    # chamfers (x_1 .. x_1 + 2 Delta L), 3 in the ring groove short of the dog gear (x_2),
+    # 4 on the dog chamfers (x_2 .. x_2 + 2 Delta L), 5 in the dog groove, 6 at x_max.
+    sy = Params().synchronizer
+    x1, x2, xmax, dl = sy.x_1, sy.x_2, sy.x_max, sy.chamfer_axial_m
+    r = simulate(Scenario(gears=gears, motor_rpm=1800.0))
+    s = r.shifts[0]
+    m = (r.t >= s.engage_start_s) & (r.t <= s.lock_s + 0.01)
+    x, stage = r["x_sleeve"][m], r["stage"][m]
+    tol = 1e-9
+    bounds = {
+        1: (0.0, x1),
+        2: (x1, x1 + 2 * dl),
+        3: (x1 + 2 * dl, x2),
+        4: (x2, x2 + 2 * dl),
+        5: (x2 + 2 * dl, xmax),
+        6: (xmax, xmax),
+    }
+    seen = set()
+    for k, (lo, hi) in bounds.items():
+        sel = stage == k
+        if sel.any():
+            seen.add(k)
+            assert lo - tol <= x[sel].min() and x[sel].max() <= hi + tol, (
+                k,
+                x[sel].min(),
+                x[sel].max(),
+            )
+    assert {1, 3, 4, 5, 6} <= seen
+
+
+@pytest.mark.parametrize(("gears", "side"), [((1, 2), "c"), ((2, 1), "a")])
+def test_contacts_are_on_the_side_the_speed_difference_drives(
+    gears: tuple[int, int], side: str
+) -> None:
+    # Table 9.1's sub-states: a sleeve faster than the dog gear (a downshift) meets the
+    # lower chamfers and flanks (a), a slower one (an upshift) the upper ones (c); b is no
+    # chamfer or flank contact. The shift is bilateral: the same stages, mirrored.
+    r = simulate(Scenario(gears=gears, motor_rpm=1800.0))
+    s = r.shifts[0]
+    labels = {e.value for e in r.events if e.kind == "stage" and e.t_s >= s.engage_start_s}
+    other = "a" if side == "c" else "c"
+    assert {f"4{side}", f"5{side}"} <= labels
+    assert not {f"4{other}", f"5{other}"} & labels
+
+
+def test_the_ring_travel_limit_stops_a_soft_spring() -> None:
+    # |dtheta_rg| <= theta_1 / 2 + theta_gap (ch. 8.2): Table 9.5's 100 Nm/rad spring at
+    # 30 rpm is pushed onto the stop, which holds it (an App. A contact: a little
+    # penetration); the 2500 one stays well inside.
+    sy = Params().synchronizer
+    peaks = {}
+    for k in (100.0, 2500.0):
+        prm = Params().replace(synchronizer={"k_rg": [k] * 3}, control={"dspeed_rpm": 30.0})
+        r = simulate(Scenario(gears=(2, 1), motor_rpm=2000.0, restore=False, params=prm))
+        assert r.shifts[0].engaged
+        peaks[k] = float(np.max(np.abs(r["ring_deflection"])))
+    assert sy.ring_travel_rad <= peaks[100.0] < sy.ring_travel_rad + 2e-3
+    assert peaks[2500.0] < 0.5 * sy.ring_travel_rad
+
+
 def test_multi_shift_1_2_3_2_1() -> None:
     r = simulate(Scenario(gears=(1, 2, 3, 2, 1), motor_rpm=1500.0, spacing_s=1.2))
     assert [(s.from_gear, s.to_gear) for s in r.shifts] == [(1, 2), (2, 3), (3, 2), (2, 1)]
@@ -78,6 +141,34 @@ def test_torque_reduction_follows_eq_5_1_or_9_27(profile: str) -> None:
     # The controller sets the torque at the start of each 20 us step: a step's lag.
     assert np.max(np.abs(r["t_motor"][m] - expected)) < 0.05
     assert s.engaged
+
+
+@pytest.mark.parametrize("profile", ["step", "bump"])
+def test_torque_restoration_follows_eq_5_1_or_9_27(profile: str) -> None:
+    r = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, profile=profile))
+    v = next(ph for ph in r.shifts[0].phases if ph.name == "V")
+    tq1, big_t = 0.25, 80.0
+    assert v.duration_s == pytest.approx(tq1, abs=1e-4)
+    m = (r.t > v.start_s) & (r.t < v.start_s + tq1)
+    x = (r.t[m] - v.start_s) / tq1
+    if profile == "bump":
+        expected = big_t - np.e * big_t * np.exp(-1.0 / (1.0 - x**2))  # eq. 9.27, mirrored
+    else:
+        expected = big_t * x**2 * (3.0 - 2.0 * x)  # eq. 5.1 from 0 to T
+    assert np.max(np.abs(r["t_motor"][m] - expected)) < 0.05
+
+
+def test_a_run_cut_short_says_which_phase_it_did_not_finish() -> None:
+    full = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0)).shifts[0]
+    v = next(ph for ph in full.phases if ph.name == "V")
+    cut = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, max_duration_s=v.start_s + 0.1)).shifts[
+        0
+    ]
+    assert cut.engaged  # it locked up before the end
+    assert [ph.complete for ph in cut.phases] == [True, True, True, True, False]
+    assert cut.phases[-1].duration_s < v.duration_s
+    assert np.isnan(cut.shift_time_s)
+    assert cut.to_dict()["phases"]["V"]["complete"] is False
 
 
 def test_no_restore_keeps_motor_torque_zero_after_engagement() -> None:

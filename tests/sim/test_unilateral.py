@@ -30,6 +30,21 @@ def test_unilateral_goes_through_phases_1_to_7_in_order() -> None:
     assert res.stage_sequence()[-8:] == [0, 1, 2, 3, 4, 5, 6, 7]
 
 
+def test_phase_1_goes_straight_to_phase_3_when_the_prong_clears_the_ring_tooth() -> None:
+    # ch. 4.3: "the prongs can directly touch ... the dog gear flat head face instead of the
+    # guide ring front face, which means the actuation enters phase ... 3". At 0.4 rad from
+    # the ring tooth's leading flank (tooth 0.25 rad wide) the prong misses the ring.
+    prm = Params().replace(unilateral={"ring_phase_rad": 0.4}, control={"dspeed_rpm": 35.0})
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", motor_rpm=500.0, params=prm))
+    s = res.shifts[0]
+    assert s.engaged, s.failure
+    after = [int(e.value) for e in res.events if e.kind == "stage" and e.t_s >= s.engage_start_s]
+    assert after == [1, 3, 4, 5, 6, 7]
+    # The sleeve first stops at the dog-gear face (10 mm), never at the ring face (5 mm).
+    m = (res.t >= s.engage_start_s) & (res["stage"] == 3)
+    assert np.all(np.abs(res["x_sleeve"][m] - 10e-3) < 1e-6)
+
+
 def test_unilateral_refuses_when_the_sleeve_is_slower() -> None:
     res = _rig("unilateral", "sleeve-slower")
     s = res.shifts[0]
