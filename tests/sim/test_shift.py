@@ -143,6 +143,25 @@ def test_torque_reduction_follows_eq_5_1_or_9_27(profile: str) -> None:
     assert s.engaged
 
 
+def test_phase_iii_tracks_the_speed_profile_of_eq_9_28(upshift_fig_9_5) -> None:  # type: ignore[no-untyped-def]
+    # The dog gear follows theta_g0 + (theta_s - dtheta - theta_g0) Step(t, t'_q0, t'_q1)
+    # through the PI loop of Fig. 5.2 (gains assumed: a 50 rad/s crossover). The loop
+    # lags the profile's steep middle, then settles onto its end: phase III ends within
+    # 10 ms of t'_q1 = 0.10 s, when the difference reaches the threshold.
+    r = upshift_fig_9_5
+    iii = next(ph for ph in r.shifts[0].phases if ph.name == "III")
+    assert 0.10 <= iii.duration_s < 0.11
+    m = (r.t >= iii.start_s) & (r.t < iii.end_s)
+    w_g0 = r["w_dog2"][np.searchsorted(r.t, iii.start_s)]
+    x = np.clip((r.t[m] - iii.start_s) / 0.10, 0.0, 1.0)
+    target = r["w_sleeve"][m] + 10.0 * np.pi / 30.0  # upshift: the dog gear 10 rpm above
+    ref = w_g0 + (target - w_g0) * x**2 * (3.0 - 2.0 * x)
+    lag = np.abs(r["w_dog2"][m] - ref)
+    change = abs(target[-1] - w_g0)
+    assert np.max(lag) < 0.3 * change  # the PI loop's lag on the steep part
+    assert lag[-1] < 0.01 * change  # and on the profile's end when phase IV starts
+
+
 @pytest.mark.parametrize("profile", ["step", "bump"])
 def test_torque_restoration_follows_eq_5_1_or_9_27(profile: str) -> None:
     r = simulate(Scenario(gears=(1, 2), motor_rpm=1800.0, profile=profile))
