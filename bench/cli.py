@@ -213,8 +213,6 @@ def simulate_cmd(
     if out is not None and plot is not None and out.resolve() == plot.resolve():
         _fail(f"--out and --plot name one file, {out}")
     try:
-        params = load_params(params_file)
-        params = _apply_options(params, dspeed_rpm, motor_inertia, demand_torque, torque_phase)
         rig = topology is Topology.rig
         if rig and (path is not None or from_gear is not None or to_gear is not None):
             raise ParameterError(
@@ -242,6 +240,8 @@ def simulate_cmd(
                 "--direction: the vehicle's shift control sets the direction; it is for "
                 "--topology rig"
             )
+        params = load_params(params_file)
+        params = _apply_options(params, dspeed_rpm, motor_inertia, demand_torque, torque_phase)
         params = _apply_variant_options(params, synchronizer, topology, spring, chamfer_deg)
         if rig:
             gears: tuple[int, ...] = (1,)

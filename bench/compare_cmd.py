@@ -23,7 +23,7 @@ from bench.compare import (
     parse_bounds,
 )
 from bench.term import ResultConsole, echo, error_text, output_problem
-from sim import ParameterError, load_params
+from sim import ParameterError, SimulationError, load_params
 
 
 def _f(v: float, fmt: str) -> str:
@@ -205,6 +205,9 @@ def register(app: typer.Typer) -> None:
         except (CompareError, ParameterError) as exc:
             err.print(error_text(exc))
             raise typer.Exit(2) from None
+        except SimulationError as exc:  # the model could not run with these parameters
+            err.print(error_text(f"the model run failed: {exc}"))
+            raise typer.Exit(1) from None
         for note in result.notes:
             err.print(f"[yellow]note:[/] {note}", soft_wrap=True)
         if as_json:

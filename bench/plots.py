@@ -15,12 +15,17 @@ from sim import Result
 RPM = 30.0 / np.pi
 
 
-def plot_result(result: Result, path: Path, title: str = "", unilateral: bool = False) -> None:
+def plot_result(
+    result: Result, path: Path, title: str = "", unilateral: bool | None = None
+) -> None:
     """Draw speeds, torques, sleeve travel and stage/phase against time into a PNG.
 
     unilateral: the stage channel holds the unilateral phases 1-7 (ch. 4.3), not the
-    bilateral stages 0-6 with sub-states (Table 9.1).
+    bilateral stages 0-6 with sub-states (Table 9.1). None: taken as unilateral if it ever
+    reached phase 7, which a failed unilateral engagement does not (pass it then).
     """
+    if unilateral is None:
+        unilateral = bool(np.any(result.channels["stage"] == 7))
     c = result.channels
     t = c["t"]
     fig, panels = plt.subplots(

@@ -81,7 +81,7 @@ RUN_METRICS = (
 PHASE_METRICS = tuple(
     f"phases.{ph}.{key}"
     for ph in ("I", "II", "III", "IV", "V")
-    for key in ("torque_peak_nm", "max_jerk_mps3", "duration_s")
+    for key in ("torque_peak_nm", "max_jerk_mps3", "duration_s", "complete")
 )
 METRICS = RUN_METRICS + PHASE_METRICS
 DEFAULT_METRICS = ("torque_peak_nm", "max_jerk_mps3", "engaging_time_s", "shift_time_s")
@@ -275,15 +275,20 @@ class StudyFile(FileModel):
                 raise ValueError(problem)
         # The rig's channels are not the vehicle's (sim.layout.RIG_CHANNELS): a channel the
         # topology has not got would be missing from every point's NPZ.
-        if not any(f.name == "scenario.topology" for f in self.factor):
-            topology = self.scenario.get("topology", "vehicle")
+        if any(f.name == "scenario.topology" for f in self.factor):
+            # Every point must have them: the channels both topologies have.
+            where = "both topologies (scenario.topology is a factor)"
+            known: tuple[str, ...] = tuple(c for c in VEHICLE_CHANNELS if c in RIG_CHANNELS)
+        else:
+            topology = str(self.scenario.get("topology", "vehicle"))
+            where = f"the {topology} topology"
             known = RIG_CHANNELS if topology == "rig" else VEHICLE_CHANNELS
-            for c in self.outputs.channels:
-                if c not in known:
-                    raise ValueError(
-                        f"outputs.channels: {c!r} is not a channel of the {topology} "
-                        f"topology; its channels: {', '.join(known)}"
-                    )
+        for c in self.outputs.channels:
+            if c not in known:
+                raise ValueError(
+                    f"outputs.channels: {c!r} is not a channel of {where}; "
+                    f"its channels: {', '.join(known)}"
+                )
         return self
 
 

@@ -370,16 +370,6 @@ class Control(_Validated):
     nudge_speed_rpm: float = _a("nudge_speed_rpm", "Delta omega_nudge", "rpm")
     lock_speed_tol_rad_s: float = _a("lock_speed_tol_rad_s", "omega_lock", "rad/s")
 
-    def __post_init__(self) -> None:
-        _Validated.__post_init__(self)
-        if self.demand_torque_nm > self.torque_limit_nm:
-            # The run starts quasi-steady under T (sim/scenario.py): a T the motor cannot
-            # give would start it with a torque the clamp then takes away, a false shock.
-            raise ParameterError(
-                f"control.demand_torque_nm = {self.demand_torque_nm}: must not exceed the "
-                f"motor torque limit control.torque_limit_nm = {self.torque_limit_nm} Nm"
-            )
-
 
 @dataclass(frozen=True, slots=True)
 class Numerics(_Validated):

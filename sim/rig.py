@@ -24,15 +24,12 @@ from sim.result import (
     failure_reason,
     phases_reached,
 )
-from sim.scenario import Scenario
+from sim.scenario import RIG_RELEASE_TIMEOUT_S, RIG_SPEED_TIMEOUT_S, Scenario
 from sim.simulate import Plant, SimulationError, record_buffer, recorded_channels
 
 _TICK_S = 5e-3
-# The sleeve is back in neutral within this after a release (it takes ~50 ms at 38 N).
-_RELEASE_TIMEOUT_S = 0.5
-# The drive has reached its new speed when within this of the command (rpm).
+# The drive holds the speed difference when within this of it (rpm).
 _SPEED_TOL_RPM = 0.5
-_SPEED_TIMEOUT_S = 2.0
 
 
 def simulate_rig(
@@ -51,16 +48,7 @@ def simulate_rig(
     dt = p[L.DT]
     every = plant._every
     tick = max(every, round(_TICK_S / dt / every) * every)  # whole sample periods
-    t_max = (
-        scenario.max_duration_s
-        if scenario.max_duration_s > 0.0
-        else scenario.lead_s
-        + _RELEASE_TIMEOUT_S
-        + _SPEED_TIMEOUT_S
-        + scenario.settle_s
-        + scenario.engage_timeout_s
-        + scenario.tail_s
-    )
+    t_max = scenario.duration_s
     rec = record_buffer(int(t_max / (dt * every)) + 2)
     k = 0
     steps: list[Event] = []
@@ -96,9 +84,9 @@ def simulate_rig(
     mark("release")
     t_release = plant.t_s
     plant.command(shift_force=-1.0)
-    if not run_for(_RELEASE_TIMEOUT_S, lambda: plant._d[L.D_MODE] == L.M_NEUTRAL):
+    if not run_for(RIG_RELEASE_TIMEOUT_S, lambda: plant._d[L.D_MODE] == L.M_NEUTRAL):
         raise SimulationError(
-            f"the sleeve did not reach neutral within {_RELEASE_TIMEOUT_S} s of the release"
+            f"the sleeve did not reach neutral within {RIG_RELEASE_TIMEOUT_S} s of the release"
         )
     plant.command(shift_force=0.0)
     # Set the speed difference against the output side as the encoder sees it: the drive
@@ -126,27 +114,39 @@ def simulate_rig(
             since[0] = plant.t_s
         return plant.t_s - since[0] >= scenario.settle_s - 1e-12
 
-    if not run_for(_SPEED_TIMEOUT_S + scenario.settle_s, settled, follow):
-        raise SimulationError(
-            f"the drive did not hold the speed difference within {_SPEED_TOL_RPM} rpm for "
-            f"{scenario.settle_s:g} s within {_SPEED_TIMEOUT_S + scenario.settle_s:g} s"
+    wait_s = RIG_SPEED_TIMEOUT_S + scenario.settle_s
+    if run_for(wait_s, settled, follow):
+        mark("fire")
+        t_fire = plant.t_s
+        locked = _fire(plant, scenario, every, run_n)
+        if not locked:
+            left = scenario.engage_timeout_s - (plant.t_s - t_fire)
+            locked = left > 0 and run_for(left, lambda: plant._d[L.D_LOCK] > 0.0)
+        t_lock = (
+            next(e.t_s for e in plant.events() if e.kind == "lock" and e.t_s >= t_fire)
+            if locked
+            else float("nan")
         )
-    mark("fire")
-    t_fire = plant.t_s
-    locked = _fire(plant, scenario, every, run_n)
-    if not locked:
-        left = scenario.engage_timeout_s - (plant.t_s - t_fire)
-        locked = left > 0 and run_for(left, lambda: plant._d[L.D_LOCK] > 0.0)
-    t_lock = (
-        next(e.t_s for e in plant.events() if e.kind == "lock" and e.t_s >= t_fire)
-        if locked
-        else float("nan")
-    )
-    if locked:
-        run_for(scenario.tail_s)
-    mark("end")
-    slots = recorded_channels(rec, k)
-    metrics = _metrics(slots, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)
+        if locked:
+            run_for(scenario.tail_s)
+        mark("end")
+        slots = recorded_channels(rec, k)
+        metrics = _metrics(slots, t_release, t_fire, t_lock, plant.t_s, p, scenario, locked)
+    else:
+        # Not fired, as the bench's set_dspeed step gives up (bench/sequencer.py): the
+        # engagement is not done, and the result says why.
+        mark("end")
+        slots = recorded_channels(rec, k)
+        capped = plant.t_s + tick * dt > t_max + 1e-12
+        why = (
+            "the run ended (max_duration_s) before the valve fired"
+            if capped
+            else f"speed difference {sign * prm.control.dspeed_rpm:+g} rpm not held within "
+            f"{_SPEED_TOL_RPM} rpm for {scenario.settle_s:g} s in {wait_s:g} s: the valve was "
+            "not fired (the drive's speed loop, rig.motor_kp and rig.motor_ki)"
+        )
+        nan = float("nan")
+        metrics = _engagement(t_release, nan, nan, plant.t_s, False, nan, nan, why)
     # What the rig has, under the rig's names (sim.layout.RIG_CHANNELS): the torque-sensor
     # shaft carries the output-shaft slot, the brake the hub slot (sim.layout.pack).
     channels = {name: slots[slot] for name, slot, _ in L.RIG_CHANNELS}
@@ -216,10 +216,24 @@ def _metrics(
             dspeed_at(ch, 1, stop),
         )
     )
+    return _engagement(t_release, t_fire, t_lock, t_end, locked, peak, dspeed, failure)
+
+
+def _engagement(
+    t_release: float,
+    t_fire: float,
+    t_lock: float,
+    t_end: float,
+    engaged: bool,
+    peak: float,
+    dspeed: float,
+    failure: str,
+) -> ShiftMetrics:
+    """A rig engagement's metrics: from neutral into its one gear, the sensor's torque."""
     return ShiftMetrics(
         from_gear=0,
         to_gear=1,
-        engaged=locked,
+        engaged=engaged,
         start_s=t_release,
         engage_start_s=t_fire,
         lock_s=t_lock,

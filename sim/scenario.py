@@ -14,6 +14,10 @@ PROFILES = ("step", "bump")
 
 
 DIRECTIONS = ("sleeve-faster", "sleeve-slower")
+# Rig engagement (sim/rig.py): the sleeve is back in neutral within this after a release
+# (it takes ~50 ms at 38 N); the drive has this, plus settle_s, to hold the speed difference.
+RIG_RELEASE_TIMEOUT_S = 0.5
+RIG_SPEED_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +84,14 @@ class Scenario:
         for a, b in zip(self.gears, self.gears[1:], strict=False):
             if a == b:
                 raise ParameterError(f"scenario.gears = {self.gears!r}: {a} -> {b} is no shift")
+        c = self.params.control
+        if self.topology == "vehicle" and c.demand_torque_nm > c.torque_limit_nm:
+            # The run starts quasi-steady under T (engaged_state): a T the motor cannot give
+            # would start it with a torque the clamp then takes away, a false shock.
+            raise ParameterError(
+                f"control.demand_torque_nm = {c.demand_torque_nm}: must not exceed the motor "
+                f"torque limit control.torque_limit_nm = {c.torque_limit_nm} Nm"
+            )
         if self.profile not in PROFILES:
             raise ParameterError(
                 f"scenario.profile = {self.profile!r}: must be one of {', '.join(PROFILES)}"
@@ -115,11 +127,21 @@ class Scenario:
     def duration_s(self) -> float:
         """Upper bound on simulated time; the run stops earlier once the last shift is done.
 
-        Each shift gets spacing_s or its budget, whichever is longer (a later shift starts
-        only once the one before has ended), and the last one 1 s more.
+        Vehicle: each shift gets spacing_s or its budget, whichever is longer (a later shift
+        starts only once the one before has ended), and the last one 1 s more. Rig: the
+        release, the speed difference, settle_s, engage_timeout_s and tail_s at their longest.
         """
         if self.max_duration_s > 0.0:
             return self.max_duration_s
+        if self.topology == "rig":
+            return (
+                self.lead_s
+                + RIG_RELEASE_TIMEOUT_S
+                + RIG_SPEED_TIMEOUT_S
+                + self.settle_s
+                + self.engage_timeout_s
+                + self.tail_s
+            )
         return self.lead_s + self.n_shifts * max(self.spacing_s, self.shift_budget_s) + 1.0
 
     def shift_arrays(self) -> tuple[np.ndarray, np.ndarray]:

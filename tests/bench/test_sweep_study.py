@@ -116,6 +116,12 @@ def test_a_channel_the_topology_has_not_got_is_refused(tmp_path: Path) -> None:
     assert "'jerk' is not a channel of the rig topology" in msg and "t_sensor" in msg
     ok = rig.replace('["jerk"]', '["t_sensor", "w_brake"]')
     assert parsed(ok, tmp_path).spec.outputs.channels == ["t_sensor", "w_brake"]
+    both = study_text(
+        '[[factor]]\nname = "scenario.topology"\nvalues = ["vehicle", "rig"]\n',
+        outputs='[outputs]\nchannels = ["x_sleeve", "t_halfshaft"]\n',
+    )
+    msg = error(both, tmp_path)
+    assert "'t_halfshaft' is not a channel of both topologies" in msg
 
 
 def test_bad_base_scenario_names_the_key(tmp_path: Path) -> None:

@@ -120,3 +120,30 @@ def test_rig_scenario_rejects_a_gear_path() -> None:
         Scenario(topology="dyno")
     with pytest.raises(ValueError, match="gear 1 only"):
         Plant(gear=2, topology="rig")
+
+
+def test_a_drive_that_cannot_hold_the_difference_does_not_fire() -> None:
+    # As the bench's set_dspeed step: the valve is not fired, and the result says why.
+    prm = Params().replace(control={"dspeed_rpm": 35.0}, rig={"motor_kp": 0.05, "motor_ki": 0.0})
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", params=prm))
+    s = res.shifts[0]
+    assert not s.engaged
+    assert "not held within 0.5 rpm" in s.failure and "not fired" in s.failure
+    assert not any(e.kind == "step" and e.value == "fire" for e in res.events)
+    assert np.all(res["x_sleeve"][res.t > s.start_s + 0.2] < 1e-4)  # never left neutral
+
+
+def test_a_rig_run_capped_before_firing_says_so() -> None:
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", max_duration_s=0.3))
+    s = res.shifts[0]
+    assert not s.engaged
+    assert s.failure == "the run ended (max_duration_s) before the valve fired"
+
+
+def test_the_motor_torque_limit_binds_the_vehicle_demand_torque_only() -> None:
+    low = Params().replace(control={"torque_limit_nm": 50.0})  # a valid parameter set
+    with pytest.raises(ParameterError, match=r"demand_torque_nm = 80\.0: must not exceed"):
+        Scenario(gears=(1, 2), params=low)
+    Scenario(gears=(1, 2), params=low.replace(control={"demand_torque_nm": 40.0}))
+    res = simulate(Scenario(topology="rig", synchronizer="unilateral", params=low))
+    assert res.shifts[0].engaged  # the rig has no demand torque
