@@ -111,6 +111,50 @@ def test_released_driveline_in_neutral_only_loses_energy() -> None:
     assert np.all(d <= 1e-9 * e[0]), np.max(d)
 
 
+def _dissipation_w(plant: Plant) -> float:
+    """Power of every damper of eqs. 4.1-4.4 and of the ring springs (eq. 9.6), in W."""
+    y, p = plant._y, plant._p
+    power = (
+        p[L.CM] * y[L.W_M] ** 2
+        + p[L.C1] * (y[L.W_M] - y[L.W_GIN]) ** 2
+        + p[L.C2] * (y[L.W_S] - p[L.GD] * y[L.W_DOUT]) ** 2
+        + p[L.C3] * (y[L.W_DOUT] - y[L.W_H]) ** 2
+        + p[L.C4] * (y[L.W_H] - y[L.W_V]) ** 2
+        + p[L.CT] * y[L.W_DOUT] ** 2
+    )
+    for j in range(3):
+        power += p[L.CRG] * (y[L.W_R + j] - y[L.W_GIN] / p[L.G1 + j]) ** 2
+    return float(power)
+
+
+def test_released_driveline_loses_exactly_what_its_dampers_dissipate() -> None:
+    # In neutral, no contact and no road load: E(t0) - E(t1) = integral of the damper
+    # power. Stricter than 'only loses': a damper missing from the model, or one of the
+    # wrong sign masked by the others, breaks the balance.
+    params = Params().replace(
+        road={"f_r": 0.0, "c_d": 0.0}, synchronizer={"precompression_rad": 0.0}
+    )
+    # Twisted under 80 Nm, the torque cut and the sleeve pulled out: every shaft rings
+    # (over the 0.2 s the tyre damper takes 1.7 J, the half shafts 0.08 J, the output shaft
+    # 0.015 J, the rings 0.14 J, of 8.5 J; c_m and c_t the rest). The balance closes to
+    # 1.4e-4 (the fixed step's own energy error grows with the ringing), so the test sees
+    # each of those terms, down to the output shaft's 1.8e-3, but not c_1's 2e-5.
+    plant = Plant(params, gear=1, motor_rpm=1500.0, motor_torque_nm=80.0)
+    plant.command(motor_torque_nm=0.0, shift_force=-1)
+    while plant.outputs().sleeve_travel_m > 0.0:
+        plant.step(1e-3)
+    plant.command(shift_force=0)
+    dt = params.numerics.dt_s
+    e0, lost, p0 = _energy(plant), 0.0, _dissipation_w(plant)
+    for _ in range(10000):  # 0.2 s, step by step: the ring's ringing is fast
+        plant.step(dt)
+        p1 = _dissipation_w(plant)
+        lost += 0.5 * (p0 + p1) * dt
+        p0 = p1
+    assert lost > 1.0  # joules: the motor's and the shafts' dampers do work
+    assert e0 - _energy(plant) == pytest.approx(lost, rel=4e-4)
+
+
 def _free_travel_m(t: np.ndarray, f_n: float, c: float, m: float) -> np.ndarray:
     """x(t) of m x'' = F_a - c x' from rest at x = 0 (eq. 9.4)."""
     tau = m / c
