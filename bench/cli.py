@@ -193,8 +193,10 @@ def simulate_cmd(
     rigid driveline; the jerk includes the ramp's.
 
     Rig (--topology rig): engaged at --motor-rpm, released, the motor set --dspeed-rpm away
-    from the output side, the valve fired. Metrics: the torque-sensor shaft's peak from
-    firing to 0.2 s after lock-up, the engaging time, and the speed difference at firing.
+    from the output side and held there within 0.5 rpm for 0.1 s, the valve fired (not
+    fired, and said so, if the drive cannot hold it). Metrics: the torque-sensor shaft's
+    peak from firing to 0.2 s after lock-up, the engaging time, and the speed difference
+    at firing.
 
     An engagement that fails (a unilateral sleeve slower than the dog gear, a speed
     difference too small to open the guide ring) is reported with its reason. A phase the
@@ -203,6 +205,10 @@ def simulate_cmd(
     --json with --path: the top level has engaged (every shift), the largest torque peak
     and jerk, and the summed engaging and shifting times; each shift's own figures and
     phases are under "shifts".
+
+    Exit status: 0 when the run completed (engaged or not), 1 when the simulation failed
+    (a non-finite state: the message says what to change), 2 for input refused before
+    the run.
     """
     # Checked before the run, so a typo does not cost the simulation and a failure
     # leaves neither file.
