@@ -210,6 +210,43 @@ def test_plant_is_the_same_kernel_as_simulate() -> None:
         assert rows[i, k] == pytest.approx(r[name][k], rel=1e-12, abs=1e-12), name
 
 
+def test_the_plant_driven_with_simulates_commands_repeats_its_shift() -> None:
+    # The bench's Plant, given step by step the motor torque simulate()'s shift controller
+    # set (its 100 us samples) and the valve at phases II and IV, goes through the same
+    # stages at the same times and locks up within 1 ms: one model, not two.
+    params = Params()
+    r = simulate(Scenario(gears=(1, 2), motor_rpm=1500.0, restore=False, params=params))
+    s = r.shifts[0]
+    ph = {p.name: p for p in s.phases}
+    dt = params.numerics.dt_s
+    plant = Plant(params, gear=1, motor_rpm=1500.0, motor_torque_nm=80.0)
+    released = neutral = fired = False
+    lock_t, peak = None, 0.0
+    while plant.t_s < s.lock_s + 0.2:
+        now = plant.t_s
+        i = int(np.searchsorted(r.t, now + 1e-12, side="right")) - 1
+        plant.command(motor_torque_nm=float(r["t_motor"][max(i, 0)]))
+        if not released and now >= ph["II"].start_s - 1e-12:
+            plant.command(shift_force=-1.0)
+            released = True
+        if released and not neutral and plant.outputs().sleeve_travel_m <= 0.0:
+            plant.command(shift_force=0.0, target_gear=2)
+            neutral = True
+        if neutral and not fired and now >= ph["IV"].start_s - 1e-12:
+            plant.command(shift_force=1.0)
+            fired = True
+        out = plant.step(dt)
+        if fired and lock_t is None and any(e.kind == "lock" for e in plant.events()):
+            lock_t = plant.t_s
+        if lock_t is not None:
+            peak = max(peak, abs(out.halfshaft_torque_nm))
+    t4 = ph["IV"].start_s
+    stages = [e.value for e in plant.events() if e.kind == "stage" and e.t_s >= t4]
+    assert stages == [e.value for e in r.events if e.kind == "stage" and e.t_s >= t4]
+    assert lock_t is not None and abs(lock_t - s.lock_s) < 1e-3
+    assert peak == pytest.approx(s.torque_peak_nm, rel=0.02)
+
+
 def test_head_on_head_the_motor_turns_the_dog_gear_off_the_tooth() -> None:
     # A speed difference of 0.2 rpm leaves the prong sitting on the dog tooth (Fig. 9.3f).
     params = Params().replace(control={"dspeed_rpm": 0.2})
