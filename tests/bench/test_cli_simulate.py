@@ -153,6 +153,25 @@ def test_multi_shift_path_saves_and_plots(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "--path" in res.output
 
 
+def test_unilateral_multi_shift_of_figs_6_4_to_6_8_saves_and_plots(tmp_path: Path) -> None:
+    npz, png = tmp_path / "u.npz", tmp_path / "u.png"
+    res = runner.invoke(
+        app,
+        ["simulate", "--path", "1-2-3-2-1", "--synchronizer", "unilateral", "--json",
+         "--out", str(npz), "--plot", str(png)],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert data["engaged"] is True and len(data["shifts"]) == 4
+    with np.load(npz) as saved:
+        stage = saved["stage"]
+        assert {"w_ring1", "w_dog3", "x_sleeve", "t_halfshaft", "jerk"} <= set(saved.files)
+        assert np.all(np.isfinite(saved["shift_lock_s"])) and saved["shift_lock_s"].size == 4
+    # Each shift ends in phase 7 (locked) and leaves it once for the next: 4 lock-ups.
+    assert int(np.sum((stage[1:] == 7) & (stage[:-1] != 7))) == 4
+    assert png.stat().st_size > 10_000
+
+
 def test_simulate_rig_unilateral_reports_the_sensor_torque(tmp_path: Path) -> None:
     png = tmp_path / "rig.png"
     npz = tmp_path / "rig.npz"
