@@ -96,18 +96,11 @@ def plot_result(
     ax[3].set_ylabel("stage / phase")
     ax[3].set_xlabel("time (s)")
     band = "valve fired to lock-up" if rig else "engagement: phase IV start to lock-up"
-    first = True
-    for s in result.shifts:
+    locked = [s for s in result.shifts if np.isfinite(s.lock_s)]
+    for i, s in enumerate(locked):
         for a in panels:  # not the jerk twin axis, which would cover the travel curve
-            if np.isfinite(s.lock_s):
-                a.axvspan(
-                    s.engage_start_s,
-                    s.lock_s,
-                    color="0.9",
-                    zorder=-1,
-                    label=band if first and a is panels[-1] else None,
-                )
-        first = first and not np.isfinite(s.lock_s)
+            label = band if i == 0 and a is panels[-1] else None  # one legend entry
+            a.axvspan(s.engage_start_s, s.lock_s, color="0.9", zorder=-1, label=label)
     ax[3].legend(fontsize=8)
     if title:
         fig.suptitle(title)

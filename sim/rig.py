@@ -104,15 +104,16 @@ def simulate_rig(
     # Settled as the bench's set_dspeed step takes it (bench/sequencer.py): within the
     # tolerance without a break for settle_s, not at the first pass of the speed loop's
     # overshoot.
-    since = [math.nan]
+    since = math.nan  # when the difference last came within the tolerance
 
     def settled() -> bool:
+        nonlocal since
         if abs(plant._y[L.W_H] - plant._y[L.W_M] - dw) >= tol:
-            since[0] = math.nan
+            since = math.nan
             return False
-        if math.isnan(since[0]):
-            since[0] = plant.t_s
-        return plant.t_s - since[0] >= scenario.settle_s - 1e-12
+        if math.isnan(since):
+            since = plant.t_s
+        return plant.t_s - since >= scenario.settle_s - 1e-12
 
     wait_s = RIG_SPEED_TIMEOUT_S + scenario.settle_s
     if run_for(wait_s, settled, follow):
