@@ -128,8 +128,9 @@ ASSUMED: dict[str, Assumed] = {
         "deflection a 13000 Nm/rad spring (the critical stiffness of ch. 6.3) reaches in the "
         "30 rpm 2->1 engagement (the ring deflects a few mrad only: the half shafts and tyres, "
         "in series with the springs, take most of the relative kinetic energy). The prong's "
-        "~1 mrad press into the ring flank (App. A, k_sr) adds to the deflection, so even "
-        "20000 Nm/rad opens it; 2.2-2.4 mrad would make 13000 the stiffest that engages "
+        "~1 mrad press into the ring flank (App. A, k_sr) adds to the deflection, so up to "
+        "16000 Nm/rad opens it (20000 does not); 2.2-2.4 mrad would make 13000 the stiffest "
+        "that engages "
         "(docs/model.md, unilateral section, says why it is not changed)",
     ),
     "u_dog_chamfer_axial_m": Assumed(
@@ -151,6 +152,15 @@ ASSUMED: dict[str, Assumed] = {
         "theta_rg0 of T_p0 = k_rg theta_rg0 (eq. 4.8): holds the ring on its stop in the dog "
         "gear (Fig. 6.2) against the ~1 Nm the chamfer and face friction put on it: 1-10 Nm "
         "for the 1000-10000 Nm/rad springs of Table 6.1",
+    ),
+    "u_preload_ramp_rad": Assumed(
+        0.0001,
+        "rad",
+        "regularisation, not geometry: eq. 4.8's pre-load T_p0 is a constant torque off the "
+        "stop; it ramps in over this ring deflection so the torque is continuous at the stop. "
+        "Kept well below the 1.5-2.8 mrad the ring moves in an engagement: with 1 mrad (the "
+        "bilateral theta_q1) a 20000 Nm/rad 1st-gear spring engaged, with 1e-4 or 1e-5 it does "
+        "not, and the peaks and times move by < 0.1 Nm and < 1 ms between 1e-4 and 1e-5",
     ),
     "u_ring_phase_rad": Assumed(
         0.05,

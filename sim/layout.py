@@ -191,7 +191,7 @@ def _pack_unilateral(p: np.ndarray, params: Params) -> None:
     p[U_CLR] = un.groove_clearance_rad
     # Ring travel: far enough for the prong to reach the far flank of the groove.
     p[RTRAV] = p[U_G0] + p[U_WDC] + p[U_CLR] + sy.ring_gap_rad
-    p[TH_RG0] = un.precompression_rad
+    p[TH_RG0], p[TQ1] = un.precompression_rad, un.preload_ramp_rad
     p[RING_PHASE : RING_PHASE + 3] = un.ring_phase_rad
     # eqs. 4.23-4.24 and 4.30: the damping of the axial motion grows as the prong goes in.
     p[CA2] = sy.c_a + un.c_x2

@@ -267,6 +267,7 @@ class Unilateral(_Validated):
     dog_chamfer_axial_m: float = _a("u_dog_chamfer_axial_m", "Delta L_2", "m")
     groove_clearance_rad: float = _a("u_groove_clearance_rad", "theta_5 - theta_4", "rad")
     precompression_rad: float = _a("u_precompression_rad", "theta_rg0", "rad", lo_open=False)
+    preload_ramp_rad: float = _a("u_preload_ramp_rad", "T_p0 ramp width", "rad")
     ring_phase_rad: float = _a("u_ring_phase_rad", "phi_0", "rad", -math.pi, math.pi)
 
     def ring_chamfer_width_rad(self, sync: Synchronizer) -> float:

@@ -93,8 +93,9 @@ def ring_spring_u(y, p, g: int) -> float:
     """Torque of the springs and stops on ring g: eqs. 4.8 / 4.33 with the pre-load T_p0.
 
     The springs push the ring back onto its stop in the dog gear (delta = 0, Fig. 6.2)
-    with T_p0 = k_rg theta_rg0; the pre-load ramps in over theta_q1 so the torque is
-    continuous at the stop. The stop and the travel limit are App. A contacts.
+    with T_p0 = k_rg theta_rg0; the pre-load ramps in over a small regularisation width
+    (u_preload_ramp_rad, p[TQ1]) so the torque is continuous at the stop. The stop and the
+    travel limit are App. A contacts.
     """
     ig = p[IG1 + g]
     delta = y[TH_R + g] - y[TH_GIN] * ig
@@ -125,10 +126,10 @@ def angles_u(y, d, p, g: int):
 def sync_torques_u(y, d, p):
     """Contact torques (on sleeve, on target ring, on target dog gear), eqs. 4.12-4.31."""
     g = int(d[D_GEAR])
-    if g < 0 or d[D_LOCK] > 0.0 or y[X_S] <= p[X1]:
+    mode = int(d[D_MODE])
+    if g < 0 or d[D_LOCK] > 0.0 or (y[X_S] <= p[X1] and mode != M_RHEAD):
         return 0.0, 0.0, 0.0
     x = y[X_S]
-    mode = int(d[D_MODE])
     phi, dphi, u, du = angles_u(y, d, p, g)
     fa = p[FA] * d[D_FDIR] if d[D_FDIR] > 0.0 else 0.0
     ts = 0.0
@@ -189,8 +190,12 @@ def axial_damping_u(y, p) -> float:
 
 @inline
 def begin_engagement_u(y, d, p, g: int) -> None:
-    """Place the prong ring_phase_rad ahead of a ring tooth's leading flank (transition 0->1)."""
-    d[D_PHI0 + g] = y[TH_S] - y[TH_R + g] - p[RING_PHASE + g]
+    """Place the prong ring_phase_rad ahead of a ring tooth's leading flank (transition 0->1).
+
+    The teeth are placed in the dog gear's frame (the ring at rest on its stop), so u is the
+    prong's angle from the dog gear's own teeth and phi = u - delta (angles_u).
+    """
+    d[D_PHI0 + g] = y[TH_S] - y[TH_GIN] * p[IG1 + g] - p[RING_PHASE + g]
     d[D_KG] = 0.0
     d[D_SIDE] = 1.0
     d[D_MODE] = M_FREE

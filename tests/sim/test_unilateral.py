@@ -166,3 +166,103 @@ def test_a_speed_difference_that_dies_away_before_the_ring_flank_says_so() -> No
     assert not s.engaged
     assert "died away before the prong reached the guide ring's flank" in s.failure
     assert 4 not in res.stage_sequence()
+
+
+def _step_to_ring_face(phase_rad: float):  # type: ignore[no-untyped-def]
+    """Step the 2->1 downshift with the prong over the ring's front face, the kernel's state
+    and packed parameters at the step boundaries where the sleeve rests on that face."""
+    import math
+
+    from sim import layout as L
+    from sim.kernel import run
+    from sim.scenario import engaged_state, packed_params
+    from sim.simulate import kernel_params
+
+    prm = uni.params("non-optimized").replace(unilateral={"ring_phase_rad": phase_rad})
+    sc = Scenario(gears=(2, 1), motor_rpm=1500.0, synchronizer="unilateral", params=prm)
+    p = packed_params(sc)
+    y, d = engaged_state(p, 1, 1500.0 * math.pi / 30.0, 100.0)
+    to, ts = sc.shift_arrays()
+    pk = kernel_params(p)
+    rec, ev, cnt = np.empty((L.NCH, 10)), np.empty((10000, 3)), np.zeros(1, dtype=np.int64)
+    t = 0.0
+    on_face = []
+    for _ in range(int(0.8 / p[L.DT]) // 10):
+        t, _ = run(y, d, pk, t, 10, 10**9, rec, 0, ev, cnt, to, ts)
+        if int(d[L.D_MODE]) == L.M_RHEAD:
+            on_face.append((y.copy(), d.copy()))
+    return on_face, pk
+
+
+def test_the_prong_resting_on_the_ring_face_rubs_it_with_mu_sg() -> None:
+    from sim import layout as L
+    from sim.unilateral import sync_torques_u
+
+    on_face, pk = _step_to_ring_face(-0.06)
+    assert len(on_face) > 10  # it lands on the face and slides along it
+    sy = Params().synchronizer
+    rub = sy.mu_sg * sy.f_a * sy.r_m  # 0.0855 Nm: mu_sg F_a R_m (as eqs. 4.16-4.17)
+    for y, d in on_face:
+        assert y[L.X_S] == pytest.approx(pk[L.X1])
+        ts, tr, tg = sync_torques_u(y, d, pk)
+        sign = np.sign(y[L.W_S] - y[L.W_R + int(d[L.D_GEAR])])
+        assert ts == pytest.approx(-sign * rub, rel=1e-3)  # it slows the faster sleeve
+        assert tr == pytest.approx(-ts) and tg == 0.0
+
+
+def test_the_prong_is_placed_in_the_dog_gears_frame() -> None:
+    import math
+
+    from sim import layout as L
+    from sim.scenario import engaged_state, packed_params
+    from sim.simulate import kernel_params
+    from sim.unilateral import angles_u, begin_engagement_u
+
+    # The groove is cut in the dog gear: where the prong starts is set against the dog
+    # gear's teeth (the ring at rest on its stop), so a ring still deflected when the sleeve
+    # leaves neutral moves phi, the prong against the ring, and not u.
+    phase = 0.05
+    prm = uni.params("non-optimized").replace(unilateral={"ring_phase_rad": phase})
+    sc = Scenario(gears=(2, 1), motor_rpm=1500.0, synchronizer="unilateral", params=prm)
+    p = packed_params(sc)
+    pk = kernel_params(p)
+    y, d = engaged_state(p, 1, 1500.0 * math.pi / 30.0, 100.0)
+    g = 0
+    d[L.D_GEAR] = g
+    delta0 = 4e-4
+    y[L.TH_R + g] = y[L.TH_GIN] * pk[L.IG1 + g] + delta0
+    begin_engagement_u(y, d, pk, g)
+    phi, _, u, _ = angles_u(y, d, pk, g)
+    assert u == pytest.approx(phase, abs=1e-12)
+    assert phi == pytest.approx(phase - delta0, abs=1e-12)
+
+
+def test_the_pre_load_regularisation_does_not_set_the_result() -> None:
+    # Eq. 4.8's T_p0 is a step off the stop; the ramp that keeps the torque continuous
+    # (unilateral.preload_ramp_rad) is ten times narrower here and the engagements of the
+    # Table 6.1 path hardly move.
+    def path(ramp: float) -> list:  # type: ignore[type-arg]
+        prm = uni.params("optimized").replace(unilateral={"preload_ramp_rad": ramp})
+        sc = Scenario(
+            gears=uni.PATH, motor_rpm=uni.MOTOR_RPM, synchronizer="unilateral", params=prm
+        )
+        return simulate(sc).shifts
+
+    ramp = Params().unilateral.preload_ramp_rad
+    for a, b in zip(path(ramp), path(ramp / 10.0), strict=True):
+        assert a.engaged and b.engaged
+        assert b.torque_peak_nm == pytest.approx(a.torque_peak_nm, abs=0.1)
+        assert b.engaging_time_s == pytest.approx(a.engaging_time_s, abs=1e-3)
+    # Nor whether a stiff 1st-gear spring opens the groove (ch. 6.3's critical stiffness):
+    # as wide as the ring's working travel (1 mrad), the ramp let 20000 Nm/rad through.
+    for k in (16000.0, 20000.0):
+        runs = []
+        for r in (ramp, ramp / 10.0):
+            prm = uni.params("optimized").replace(
+                unilateral={"preload_ramp_rad": r, "k_rg": [k, 4000.0, 2500.0]}
+            )
+            sc = Scenario(
+                gears=(2, 1), motor_rpm=uni.MOTOR_RPM, synchronizer="unilateral", params=prm
+            )
+            runs.append(simulate(sc).shifts[0].engaged)
+        assert runs[0] == runs[1] == (k < 20000.0), k

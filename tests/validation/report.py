@@ -268,7 +268,7 @@ def _unilateral() -> list[str]:
     return lines
 
 
-_FIG_6_3_K = (1000.0, 10000.0, 13000.0, 20000.0)
+_FIG_6_3_K = (1000.0, 10000.0, 13000.0, 16000.0)
 
 
 def _fig_6_3_peaks(digits: int = 1) -> str:

@@ -36,7 +36,6 @@ NOT_MET = {
     "Table 6.1: non-optimized engaging time falls from 1st to 2nd to 3rd gear",
     "ch. 6.3 (Fig. 6.3): the 2->1 torque peak with 1000 Nm/rad is >= 10 % above that with"
     " 10000 (thesis 105.5 against about 40 Nm)",
-    "ch. 6.3: the 1st gear does not engage well above 13000 Nm/rad (20000)",
 }
 
 
