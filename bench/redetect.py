@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from bench.detect import NS, Detection, EngagementDetector
+from bench.dspeed import WindowSpeed
 from bench.sequence import Steps, parse
 from recordings import EventKind, Recording, ResultRow
 from recordings.replay_devices import ReplayRig
@@ -52,11 +53,13 @@ def redetect(rec: Recording, steps: Steps | None = None) -> list[Redetected]:
     fire_i = 0
     hold_until = math.inf
     t = clock.now_ns()
+    hold = WindowSpeed(s.dspeed_window_s, rig.encoder.counts_per_rev)  # as the sequencer
     while t <= rig.t_end_ns:
         clock.wait_until(t)
         st = rig.motor.read()
         rig.encoder.read()
         output = rig.encoder.speed_rpm
+        hold.update(t, rig.encoder.counts)
         tq = rig.torque_sensor.read()
         valve = rig.valve.sensed()
         if det is not None:
@@ -75,7 +78,7 @@ def redetect(rec: Recording, steps: Steps | None = None) -> list[Redetected]:
         if det is None and fire_i < len(fires) and t >= fires[fire_i]:
             det = EngagementDetector(
                 t,
-                output - st.speed_rpm,
+                hold.rpm - st.speed_rpm,
                 lock_tolerance_rpm=s.lock_tolerance_rpm,
                 confirm_s=s.lock_confirm_s,
             )

@@ -43,6 +43,7 @@ class Steps(FileModel):
     release_s: float = Field(0.15, gt=0)
     dspeed_tolerance_rpm: float = Field(1.0, gt=0)
     dspeed_settle_s: float = Field(0.1, ge=0)
+    dspeed_window_s: float = Field(0.05, gt=0, le=1)
     dspeed_timeout_s: float = Field(3.0, gt=0)
     arm_s: float = Field(0.02, ge=0)
     detect_timeout_s: float = Field(1.0, gt=0)

@@ -31,6 +31,7 @@ import numpy as np
 
 from bench.clock import Clock, VirtualClock
 from bench.detect import NS, Detection, EngagementDetector
+from bench.dspeed import WindowSpeed
 from bench.limits import Crossing, LimitMonitor
 from bench.rig import Rig
 from bench.sequence import Condition, Sequence
@@ -275,6 +276,9 @@ class Sequencer:
         # Latest readings.
         self.motor_rpm = 0.0
         self.output_rpm = math.nan
+        # The output speed the speed difference is set and measured with (bench.dspeed).
+        self._out_window = WindowSpeed(self.steps.dspeed_window_s, rig.encoder.counts_per_rev)
+        self.output_hold_rpm = math.nan
         self.torque_t = np.zeros(0, dtype=np.int64)
         self.torque_nm = np.zeros(0)
         self._torque_max = math.nan  # largest |torque_nm| of this tick, NaN ignored
@@ -514,6 +518,8 @@ class Sequencer:
         self.motor_rpm = st.speed_rpm
         counts = rig.encoder.read()
         self.output_rpm = output_rpm = rig.encoder.speed_rpm
+        self._out_window.update(t, rig.encoder.counts)
+        self.output_hold_rpm = self._out_window.rpm
         tq = rig.torque_sensor.read()
         voltage = tq.voltage
         self.torque_t, self.torque_nm = voltage.t_ns, tq.torque_nm
@@ -649,7 +655,7 @@ class Sequencer:
             rig.valve.release()
         elif step is Step.FIRE:
             rig.valve.engage()
-            dspeed = self.output_rpm - self.motor_rpm
+            dspeed = self.output_hold_rpm - self.motor_rpm
             self._detector = EngagementDetector(
                 self.t_ns,
                 dspeed,
@@ -702,8 +708,8 @@ class Sequencer:
                 self._fail_run("release: the valve's pressure switch never showed 'release'")
         elif step is _SET_DSPEED:
             target = self._target_dspeed()
-            self.rig.motor.set_speed_rpm(self.output_rpm - target)
-            err = (self.output_rpm - self.motor_rpm) - target
+            self.rig.motor.set_speed_rpm(self.output_hold_rpm - target)
+            err = (self.output_hold_rpm - self.motor_rpm) - target
             if self._held(abs(err) < s.dspeed_tolerance_rpm, s.dspeed_settle_s):
                 self._enter(Step.ARM)
             elif self._elapsed() > s.dspeed_timeout_s:
@@ -712,7 +718,7 @@ class Sequencer:
                     f"speed difference {target:+g} rpm not reached in {s.dspeed_timeout_s:g} s",
                 )
         elif step is _ARM:
-            self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
+            self.rig.motor.set_speed_rpm(self.output_hold_rpm - self._target_dspeed())
             if self._elapsed() >= s.arm_s:
                 problem = self._arm_problem()
                 if problem:

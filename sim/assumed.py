@@ -159,15 +159,16 @@ ASSUMED: dict[str, Assumed] = {
         "regularisation, not geometry: eq. 4.8's pre-load T_p0 is a constant torque off the "
         "stop; it ramps in over this ring deflection so the torque is continuous at the stop. "
         "Kept well below the 1.5-2.8 mrad the ring moves in an engagement: with 1 mrad (the "
-        "bilateral theta_q1) a 20000 Nm/rad 1st-gear spring engaged, with 1e-4 or 1e-5 it does "
-        "not, and the peaks and times move by < 0.1 Nm and < 1 ms between 1e-4 and 1e-5",
+        "bilateral theta_q1) a 20000 Nm/rad 1st-gear spring engaged, with 1e-4 or 2e-5 it does "
+        "not, and the peaks and times move by < 0.1 Nm and < 1 ms between the two",
     ),
     "u_ring_phase_rad": Assumed(
         0.05,
         "rad",
-        "prong angle from the leading flank of the ring tooth in front of it when the sleeve "
-        "leaves neutral: on the ring face, so that at 10-60 rpm it reaches the chamfer "
-        "before it lands and 'only stops at 10 mm' as in Fig. 6.8",
+        "prong angle from the leading flank of the ring tooth in front of it (the ring at rest "
+        "on its stop, i.e. in the dog gear's frame) when the sleeve leaves neutral: on the "
+        "ring face, so that at 10-60 rpm it reaches the chamfer before it lands and 'only "
+        "stops at 10 mm' as in Fig. 6.8",
     ),
     # Test rig (ch. 7.2): the thesis names the parts but gives no dimensions.
     "rig_k_rg": Assumed(

@@ -169,8 +169,12 @@ def test_compare_models_each_engagement_with_its_recorded_brake(swept: Path) -> 
     rec = load(swept)
     c = compare_model(rec, Params())  # the model's own brake is the shipped 0.05 A
     assert c.notes == []
+    # The test's peak is the largest of the noisy 10 kHz samples: the simulated sensor's
+    # 2 mV (0.05 Nm) noise lifts it by a few sigma, which is more than 1 % of the heavy
+    # brake's 6-8 Nm peaks at 20 rpm (model 0.07-0.10 Nm below).
     for m in c.engagements:
-        assert abs(m.peak_err_pct) < 1.0 and m.nrmse < 0.01 and abs(m.time_err_ms) <= 1.0, m
+        assert abs(m.test_peak_nm - m.model_peak_nm) < 0.01 * m.test_peak_nm + 0.2, m
+        assert m.nrmse < 0.01 and abs(m.time_err_ms) <= 1.0, m
     # A recording from before the rows held it: the model's brake, said so, and it shows.
     for r in rec.results:
         del r.values["brake_field_current_a"]

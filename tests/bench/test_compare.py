@@ -278,19 +278,11 @@ def test_recordings_without_commands_fall_back_to_the_scripted_procedure(plain: 
     assert all(e.commands is None for e in tests)
     c = compare_model(rec, Params())  # model_engagement, from the recorded conditions
     assert len(c.engagements) == 3
+    # The difference at firing is the one the bench measured, over its hold window
+    # (bench/dspeed.py): the fallback scripts it, so the model meets the test closely.
     for m in c.engagements:
         assert m.passed, m
-        assert m.nrmse < 0.02, m
-    # Conditions 1 and 2 (35 and 50 rpm): close. Condition 0 (20 rpm, fired at the encoder's
-    # 21.07 rpm) waits nearly a whole pitch for the groove (peak at 0.39 s), where the peak
-    # is steep in the speed difference: scripted at 19.0 rpm the model's peak is 1.3 % off
-    # the test's, at 21.07 15.8 % (by hand, estimate_phase at each). The fallback knows the
-    # difference only to the encoder's 1.46 rpm, so it is held to what it gave (11.3 %,
-    # -27.4 ms, docs/compare.md).
-    close, coarse = c.engagements[1:], c.engagements[0]
-    for m in close:
-        assert abs(m.peak_err_pct) < 5.0 and abs(m.time_err_ms) < 10.0, m
-    assert abs(coarse.peak_err_pct) < 15.0 and abs(coarse.time_err_ms) < 35.0, coarse
+        assert abs(m.peak_err_pct) < 5.0 and m.nrmse < 0.02 and abs(m.time_err_ms) < 10.0, m
     # The teeth's angles at firing are unknown there: estimate_phase finds the prong's
     # starting angle that puts the model's torque peak on the test's.
     e = tests[1]
@@ -349,7 +341,10 @@ def test_cli_text_table_and_exit_code_1_on_a_tolerance_failure(plain: Path) -> N
     cells = [c.strip() for c in rows[0].strip("│ ").split("│")]
     assert cells[4].endswith(" Nm") and cells[5].endswith(" %") and cells[12].endswith(" ms")
     assert "3 of 3 engagements within tolerance" in res.output
-    strict = runner.invoke(app, ["compare", str(plain), "--peak-tol-pct", "0.001"], env=WIDE)
+    # Tolerances no run meets: the sensor's noise alone puts the NRMSE above 1e-5 (a peak
+    # error below 0.001 % alone can happen by chance: 34.04 against 34.04 Nm).
+    tight = ["--peak-tol-pct", "0.001", "--nrmse-tol", "1e-5"]
+    strict = runner.invoke(app, ["compare", str(plain), *tight], env=WIDE)
     assert strict.exit_code == 1, strict.output
     assert "FAIL" in strict.output and "0 of 3 engagements within tolerance" in strict.output
     # In 80 columns (a pipe, a file, a narrow terminal) the lines wrap, but no cell is cut.

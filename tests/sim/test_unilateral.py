@@ -239,7 +239,8 @@ def test_the_prong_is_placed_in_the_dog_gears_frame() -> None:
 
 def test_the_pre_load_regularisation_does_not_set_the_result() -> None:
     # Eq. 4.8's T_p0 is a step off the stop; the ramp that keeps the torque continuous
-    # (unilateral.preload_ramp_rad) is ten times narrower here and the engagements of the
+    # (unilateral.preload_ramp_rad) is five times narrower here (a tenth puts the stop's
+    # stiffness near the 20 us step's stability limit) and the engagements of the
     # Table 6.1 path hardly move.
     def path(ramp: float) -> list:  # type: ignore[type-arg]
         prm = uni.params("optimized").replace(unilateral={"preload_ramp_rad": ramp})
@@ -249,7 +250,7 @@ def test_the_pre_load_regularisation_does_not_set_the_result() -> None:
         return simulate(sc).shifts
 
     ramp = Params().unilateral.preload_ramp_rad
-    for a, b in zip(path(ramp), path(ramp / 10.0), strict=True):
+    for a, b in zip(path(ramp), path(ramp / 5.0), strict=True):
         assert a.engaged and b.engaged
         assert b.torque_peak_nm == pytest.approx(a.torque_peak_nm, abs=0.1)
         assert b.engaging_time_s == pytest.approx(a.engaging_time_s, abs=1e-3)
@@ -257,7 +258,7 @@ def test_the_pre_load_regularisation_does_not_set_the_result() -> None:
     # as wide as the ring's working travel (1 mrad), the ramp let 20000 Nm/rad through.
     for k in (16000.0, 20000.0):
         runs = []
-        for r in (ramp, ramp / 10.0):
+        for r in (ramp, ramp / 5.0):
             prm = uni.params("optimized").replace(
                 unilateral={"preload_ramp_rad": r, "k_rg": [k, 4000.0, 2500.0]}
             )
