@@ -1,10 +1,15 @@
-"""The output side's speed as the bench sets and measures the speed difference with it.
+"""The speed difference the bench records at firing: its mean over the last window.
 
-The encoder driver's speed is counts over its 10 ms window (drivers.base.Encoder), which
-resolves 60 / (4096 x 0.01 s) = 1.46 rpm: fast enough for the lock-up detector, but 15 % of
-a 10 rpm difference. Commanded from it, the drive's setpoint flips by one count every few
-ms, and the valve fires on whichever side of the flip it is. The set_dspeed, arm and fire
-steps take the output speed over `[steps] dspeed_window_s` instead (0.05 s: 0.29 rpm).
+The set_dspeed and arm steps command the drive from the encoder driver's speed (counts
+over its 10 ms window, drivers.base.Encoder), which resolves 60 / (4096 x 0.01 s) =
+1.46 rpm, 15 % of a 10 rpm difference. The drive's ramp smooths the setpoint's one-count
+flips, so the plant holds the difference asked; one tick's reading of it does not (on
+the simulated rig the instant at firing read up to 1.1 rpm off what the plant had). The
+mean of the readings over `[steps] dspeed_window_s` before firing is what the row
+records: a steady speed's 10 ms counts alternate between two levels in the proportion
+that puts their mean on it. The difference, not the output speed, is averaged: the drive
+follows the coasting output, so the difference does not drift with the coast. At
+firing the sequencer holds the drive at the speed the motor has, not at that last setpoint.
 """
 
 from __future__ import annotations
@@ -13,31 +18,38 @@ import math
 from collections import deque
 
 
-class WindowSpeed:
-    """Speed from cumulative encoder counts over the last window_s (NaN before two)."""
+class WindowMean:
+    """Mean of a tick-by-tick reading over the last window_s (NaN readings skipped)."""
 
-    __slots__ = ("_hist", "_rpm_per_count_ns", "_window_ns")
+    __slots__ = ("_hist", "_sum", "_window_ns")
 
-    def __init__(self, window_s: float, counts_per_rev: int) -> None:
-        if not (window_s > 0 and counts_per_rev > 0):
-            raise ValueError(f"window {window_s} s, {counts_per_rev} counts/rev: both > 0")
+    def __init__(self, window_s: float) -> None:
+        if not window_s > 0:
+            raise ValueError(f"window {window_s} s: must be > 0")
         self._window_ns = round(window_s * 1e9)
-        self._rpm_per_count_ns = 60e9 / counts_per_rev
-        self._hist: deque[tuple[int, int]] = deque()
+        self._hist: deque[tuple[int, float]] = deque()
+        self._sum = 0.0
 
-    def update(self, t_ns: int, counts: int) -> None:
-        """Add the count read at t_ns (bench clock), dropping what is older than the window."""
+    def update(self, t_ns: int, value: float) -> None:
+        """Add the tick's reading, dropping those older than the window."""
         hist = self._hist
-        hist.append((t_ns, counts))
+        if value == value:  # not NaN
+            hist.append((t_ns, value))
+            self._sum += value
         t_first = t_ns - self._window_ns
-        while hist[0][0] < t_first:
-            hist.popleft()
+        while hist and hist[0][0] <= t_first:
+            self._sum -= hist.popleft()[1]
+
+    def clear(self) -> None:
+        """Forget every reading (a new engagement's difference)."""
+        self._hist.clear()
+        self._sum = 0.0
 
     @property
-    def rpm(self) -> float:
-        """Counts over the window as rpm."""
-        hist = self._hist
-        if len(hist) < 2:
+    def mean(self) -> float:
+        """The mean of the readings in the window; NaN if none."""
+        n = len(self._hist)
+        if not n:
             return math.nan
-        (t0, c0), (t1, c1) = hist[0], hist[-1]
-        return (c1 - c0) * self._rpm_per_count_ns / (t1 - t0)
+        # Re-summed when short: the running sum's rounding stays far below an rpm.
+        return self._sum / n

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 
 from bench.detect import NS, Detection, EngagementDetector
-from bench.dspeed import WindowSpeed
+from bench.dspeed import WindowMean
 from bench.sequence import Steps, parse
 from recordings import EventKind, Recording, ResultRow
 from recordings.replay_devices import ReplayRig
@@ -53,13 +53,30 @@ def redetect(rec: Recording, steps: Steps | None = None) -> list[Redetected]:
     fire_i = 0
     hold_until = math.inf
     t = clock.now_ns()
-    hold = WindowSpeed(s.dspeed_window_s, rig.encoder.counts_per_rev)  # as the sequencer
+    # The difference at firing as the sequencer records it: the mean over the window of the
+    # set_dspeed and arm ticks' readings (bench.dspeed).
+    step_events = [(e.t_ns, e.name) for e in rec.events if e.kind is EventKind.step]
+    step_i = 0
+    collecting = False  # from the tick after set_dspeed begins to the fire tick
+    mean = WindowMean(s.dspeed_window_s)
     while t <= rig.t_end_ns:
         clock.wait_until(t)
         st = rig.motor.read()
         rig.encoder.read()
         output = rig.encoder.speed_rpm
-        hold.update(t, rig.encoder.counts)
+        fired_now = starts = False
+        while step_i < len(step_events) and step_events[step_i][0] <= t:
+            name = step_events[step_i][1]
+            step_i += 1
+            starts = starts or name == "set_dspeed"
+            fired_now = fired_now or name == "fire"
+        if collecting:
+            mean.update(t, output - st.speed_rpm)
+        if fired_now:
+            collecting = False
+        if starts:
+            mean.clear()
+            collecting = True
         tq = rig.torque_sensor.read()
         valve = rig.valve.sensed()
         if det is not None:
@@ -78,7 +95,7 @@ def redetect(rec: Recording, steps: Steps | None = None) -> list[Redetected]:
         if det is None and fire_i < len(fires) and t >= fires[fire_i]:
             det = EngagementDetector(
                 t,
-                hold.rpm - st.speed_rpm,
+                mean.mean,
                 lock_tolerance_rpm=s.lock_tolerance_rpm,
                 confirm_s=s.lock_confirm_s,
             )

@@ -31,7 +31,7 @@ import numpy as np
 
 from bench.clock import Clock, VirtualClock
 from bench.detect import NS, Detection, EngagementDetector
-from bench.dspeed import WindowSpeed
+from bench.dspeed import WindowMean
 from bench.limits import Crossing, LimitMonitor
 from bench.rig import Rig
 from bench.sequence import Condition, Sequence
@@ -276,9 +276,9 @@ class Sequencer:
         # Latest readings.
         self.motor_rpm = 0.0
         self.output_rpm = math.nan
-        # The output speed the speed difference is set and measured with (bench.dspeed).
-        self._out_window = WindowSpeed(self.steps.dspeed_window_s, rig.encoder.counts_per_rev)
-        self.output_hold_rpm = math.nan
+        # The speed difference (output - motor) over the last dspeed_window_s, recorded at
+        # firing (bench.dspeed).
+        self._dspeed_mean = WindowMean(self.steps.dspeed_window_s)
         self.torque_t = np.zeros(0, dtype=np.int64)
         self.torque_nm = np.zeros(0)
         self._torque_max = math.nan  # largest |torque_nm| of this tick, NaN ignored
@@ -518,8 +518,6 @@ class Sequencer:
         self.motor_rpm = st.speed_rpm
         counts = rig.encoder.read()
         self.output_rpm = output_rpm = rig.encoder.speed_rpm
-        self._out_window.update(t, rig.encoder.counts)
-        self.output_hold_rpm = self._out_window.rpm
         tq = rig.torque_sensor.read()
         voltage = tq.voltage
         self.torque_t, self.torque_nm = voltage.t_ns, tq.torque_nm
@@ -653,9 +651,14 @@ class Sequencer:
             rig.motor.set_speed_rpm(c.motor_rpm)
         elif step is Step.RELEASE:
             rig.valve.release()
+        elif step is Step.SET_DSPEED:
+            self._dspeed_mean.clear()
         elif step is Step.FIRE:
             rig.valve.engage()
-            dspeed = self.output_hold_rpm - self.motor_rpm
+            # Hold the drive where it is: the setpoint last followed one tick's 10 ms encoder
+            # speed, up to a count (1.46 rpm) off the difference the ramp-smoothed motor has.
+            rig.motor.set_speed_rpm(self.motor_rpm)
+            dspeed = self._dspeed_mean.mean
             self._detector = EngagementDetector(
                 self.t_ns,
                 dspeed,
@@ -708,8 +711,9 @@ class Sequencer:
                 self._fail_run("release: the valve's pressure switch never showed 'release'")
         elif step is _SET_DSPEED:
             target = self._target_dspeed()
-            self.rig.motor.set_speed_rpm(self.output_hold_rpm - target)
-            err = (self.output_hold_rpm - self.motor_rpm) - target
+            self.rig.motor.set_speed_rpm(self.output_rpm - target)
+            err = (self.output_rpm - self.motor_rpm) - target
+            self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
             if self._held(abs(err) < s.dspeed_tolerance_rpm, s.dspeed_settle_s):
                 self._enter(Step.ARM)
             elif self._elapsed() > s.dspeed_timeout_s:
@@ -718,7 +722,8 @@ class Sequencer:
                     f"speed difference {target:+g} rpm not reached in {s.dspeed_timeout_s:g} s",
                 )
         elif step is _ARM:
-            self.rig.motor.set_speed_rpm(self.output_hold_rpm - self._target_dspeed())
+            self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
+            self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
             if self._elapsed() >= s.arm_s:
                 problem = self._arm_problem()
                 if problem:
@@ -812,6 +817,11 @@ class Sequencer:
             return f"valve pressure switch shows {self.valve_sensed}, not 'release'"
         if not math.isfinite(self.output_rpm):
             return "no encoder speed"
+        if not math.isfinite(self.motor_rpm):
+            return "no motor speed"
+        if self.rig.encoder.health().stale:
+            # Its speed would be the last one it gave: the difference could be anything.
+            return "encoder counts are stale"
         return ""
 
     def _finish_engagement(self, det: Detection | None, failure: str) -> None:

@@ -89,8 +89,9 @@ def simulate_rig(
             f"the sleeve did not reach neutral within {RIG_RELEASE_TIMEOUT_S} s of the release"
         )
     plant.command(shift_force=0.0)
-    # Set the speed difference against the output side as the encoder sees it: the drive
-    # follows the coasting brake shaft, offset by the difference, until the valve fires.
+    # Set the speed difference against the output side: the drive follows the coasting
+    # brake shaft (its true speed, which the bench's encoder readings average to), offset
+    # by the difference, until the valve fires.
     # dw: output side minus motor side, > 0 with the sleeve faster.
     sign = 1.0 if scenario.direction == "sleeve-faster" else -1.0
     dw = sign * prm.control.dspeed_rpm * math.pi / 30.0

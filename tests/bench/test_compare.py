@@ -278,7 +278,7 @@ def test_recordings_without_commands_fall_back_to_the_scripted_procedure(plain: 
     assert all(e.commands is None for e in tests)
     c = compare_model(rec, Params())  # model_engagement, from the recorded conditions
     assert len(c.engagements) == 3
-    # The difference at firing is the one the bench measured, over its hold window
+    # The difference at firing is the one the bench recorded, its mean over the last 50 ms
     # (bench/dspeed.py): the fallback scripts it, so the model meets the test closely.
     for m in c.engagements:
         assert m.passed, m
@@ -298,9 +298,11 @@ def test_recordings_without_commands_fall_back_to_the_scripted_procedure(plain: 
         return 1e3 * abs(at(mr_trace) - at(e.trace))
 
     found = model_engagement(e, p, "rig", "unilateral", phase_rad=phase)
-    default = model_engagement(e, p, "rig", "unilateral")
+    # A quarter pitch away the peak comes tens of ms off: the estimate is what puts it on.
+    pitch = p.synchronizer.pitch_rad
+    off = model_engagement(e, p, "rig", "unilateral", phase_rad=(phase + pitch / 4) % pitch)
     assert peak_miss_ms(found.trace) < 1.5
-    assert peak_miss_ms(found.trace) < peak_miss_ms(default.trace)
+    assert peak_miss_ms(off.trace) > 10.0
     m = measure(e, found.trace, found.torque_peak_nm, found.collapse_s, found.engaged, Tolerances())
     assert abs(m.time_err_ms) < 3.0 and abs(m.peak_err_pct) < 5.0, m
 

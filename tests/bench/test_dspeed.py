@@ -1,4 +1,4 @@
-"""The output speed the bench sets and measures the speed difference with (bench/dspeed.py)."""
+"""The speed difference the bench records at firing: its mean over a window (bench/dspeed.py)."""
 
 from __future__ import annotations
 
@@ -8,35 +8,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.dspeed import WindowSpeed
+from bench.dspeed import WindowMean
+from bench.redetect import redetect
 from bench.run import run_sequence
-from drivers.base import ENCODER_CPR
 from recordings import EventKind, read
 
-NS = 1_000_000_000
 
-
-def _counts(rpm: float, t_s: float) -> int:
-    """Whole counts a shaft at rpm has turned by t_s (as the encoder reports them)."""
-    return math.floor(rpm / 60.0 * ENCODER_CPR * t_s)
-
-
-def test_window_speed_resolves_a_fraction_of_the_drivers_count() -> None:
-    w = WindowSpeed(0.05, ENCODER_CPR)
-    assert math.isnan(w.rpm)
-    rpm = 495.8  # between two of the 10 ms window's 1.46 rpm levels (495.12, 496.58)
-    for k in range(200):  # 1 ms ticks
-        w.update(k * 1_000_000, _counts(rpm, k * 1e-3))
-    # One count over the 50 ms window is 60 / (4096 x 0.05) = 0.29 rpm.
-    assert w.rpm == pytest.approx(rpm, abs=60.0 / (ENCODER_CPR * 0.05))
-    # It keeps the window only: a step in speed is read in full once it fills.
-    t0, c0 = 0.2, _counts(rpm, 0.2)
-    for k in range(1, 80):
-        t = t0 + k * 1e-3
-        w.update(round(t * NS), c0 + _counts(480.0, t - t0))
-    assert w.rpm == pytest.approx(480.0, abs=0.3)
-    with pytest.raises(ValueError, match="both > 0"):
-        WindowSpeed(0.0, ENCODER_CPR)
+def test_window_mean_keeps_the_window_and_skips_nan() -> None:
+    w = WindowMean(0.05)
+    assert math.isnan(w.mean)
+    for k in range(100):  # 1 ms ticks: a reading that alternates 20.0 / 21.5
+        w.update(k * 1_000_000, 20.0 if k % 2 else 21.5)
+    assert w.mean == pytest.approx(20.75)
+    w.update(100_000_000, math.nan)  # skipped, and the window still moves on
+    assert w.mean == pytest.approx(20.75, abs=0.05)
+    for k in range(101, 160):
+        w.update(k * 1_000_000, 30.0)
+    assert w.mean == pytest.approx(30.0)  # the old readings have left the window
+    w.clear()
+    assert math.isnan(w.mean)
+    with pytest.raises(ValueError, match="must be > 0"):
+        WindowMean(0.0)
 
 
 SEQ = """
@@ -52,22 +44,67 @@ dspeed_rpm = [25.0, 35.0, 55.0]
 """
 
 
-def test_the_valve_fires_at_the_speed_difference_asked(tmp_path: Path) -> None:
+def test_the_valve_fires_at_the_difference_asked_and_the_row_records_it(tmp_path: Path) -> None:
     seq = tmp_path / "seq.toml"
     seq.write_text(SEQ, encoding="utf-8")
-    res = run_sequence(seq, "sim", out=tmp_path / "run.mcap", notify=[].append)
+    out = tmp_path / "run.mcap"
+    res = run_sequence(seq, "sim", out=out, notify=[].append)
     assert res.outcome.exit_code == 0, res.outcome.status
-    rec = read(tmp_path / "run.mcap")
+    rec = read(out)
     fires = [e.t_ns for e in rec.events if e.kind is EventKind.step and e.name == "fire"]
     sleeve, dog = rec.plant["sleeve_speed_rpm"], rec.plant["dog_speed_rpm"]
     rows = sorted(rec.results, key=lambda r: r.t_ns)
     assert len(rows) == len(fires) == 3
     for row, t_fire in zip(rows, fires, strict=True):
-        asked = row.values["dspeed_rpm"]
-        # What the bench measured at firing, and what the plant really had: both within
-        # 0.5 rpm of the difference asked (following the 10 ms encoder speed, the drive's
-        # setpoint flipped by its 1.46 rpm count and the valve fired 1.0-1.1 rpm off).
-        assert abs(row.values["dspeed_at_fire_rpm"] - asked) < 0.5, row.values
+        asked, measured = row.values["dspeed_rpm"], row.values["dspeed_at_fire_rpm"]
         i = int(np.searchsorted(sleeve.t_ns, t_fire))
         true = sleeve.values[i] - dog.values[i]
-        assert abs(true - asked) < 0.5, (asked, true)
+        # The plant holds the difference asked; the row says what it had (one tick's
+        # 10 ms encoder reading was up to 1.1 rpm off it).
+        assert abs(true - asked) < 0.3, (asked, true)
+        assert abs(measured - true) < 0.3, (measured, true)
+        # And it keeps it while the valve opens (44 ms), the drive held where it was: left
+        # on the last setpoint, which followed one tick's reading, it drifted by up to 1.2 rpm.
+        j = int(np.searchsorted(sleeve.t_ns, t_fire + 40_000_000))
+        later = sleeve.values[j] - dog.values[j]
+        assert abs(later - asked) < 0.3, (asked, later)
+    # replay --redetect takes it the same way from the recorded readings.
+    again = redetect(rec)
+    assert [r.detection.dspeed_at_fire_rpm for r in again] == pytest.approx(
+        [r.values["dspeed_at_fire_rpm"] for r in rows], abs=1e-9
+    )
+
+
+def test_a_stale_encoder_is_not_fired_on(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The encoder's counts stop coming once set_dspeed is under way: its speed stays the
+    # last one it gave, finite, so arm must look at the stream's health to refuse.
+    import sim.devices as devices
+    from bench.sequencer import Sequencer
+
+    stop = {"after_ns": None}
+    read_counts = devices.SimEncoder._read_counts
+
+    def mute(self):  # type: ignore[no-untyped-def]
+        t, c = read_counts(self)
+        after = stop["after_ns"]
+        return (t[:0], c[:0]) if after is not None and self._hw.now_ns() >= after else (t, c)
+
+    set_step = Sequencer._set_step
+
+    def watch(self, step):  # type: ignore[no-untyped-def]
+        set_step(self, step)
+        if step.value == "set_dspeed" and stop["after_ns"] is None:
+            stop["after_ns"] = self.t_ns + 50_000_000
+
+    monkeypatch.setattr(devices.SimEncoder, "_read_counts", mute)
+    monkeypatch.setattr(Sequencer, "_set_step", watch)
+    seq = tmp_path / "seq.toml"
+    seq.write_text(SEQ, encoding="utf-8")
+    out = tmp_path / "run.mcap"
+    res = run_sequence(seq, "sim", out=out, notify=[].append)
+    assert res.outcome.exit_code != 0
+    assert "encoder counts are stale" in res.outcome.status.reason
+    rec = read(out)
+    assert not [e for e in rec.events if e.kind is EventKind.step and e.name == "fire"]
+    safe = res.outcome.safe  # and the run ends in the safe state
+    assert 0 <= safe.entered_ns <= safe.complete_ns, safe.problems

@@ -61,9 +61,9 @@ def test_a_fixed_alignment_records_none(tmp_path: Path) -> None:
 
 
 def test_a_lock_up_the_simulated_plant_does_not_have_is_warned_of(tmp_path: Path) -> None:
-    # Seed 2 starts the thesis-rig's 10 rpm engagement where the difference dies away on
+    # Seed 8 starts the thesis-rig's 10 rpm engagement where the difference dies away on
     # the dog gear's face (docs/decisions.md): the speeds match with no lock-up.
-    rig_text = bench.rig.resolve("sim")[0].replace("seed = 0", "seed = 2", 1)
+    rig_text = bench.rig.resolve("sim")[0].replace("seed = 0", "seed = 8", 1)
     rig_text = rig_text.replace("[plant]\n", '[plant]\nalignment = "random"\n', 1)
     (tmp_path / "rig.toml").write_text(rig_text, encoding="utf-8")
     notes: list[str] = []
