@@ -2,9 +2,10 @@
 
 The set_dspeed and arm steps command the drive from the encoder driver's speed (counts
 over its 10 ms window, drivers.base.Encoder), which resolves 60 / (4096 x 0.01 s) =
-1.46 rpm, 15 % of a 10 rpm difference. The drive's ramp smooths the setpoint's one-count
-flips, so the plant holds the difference asked; one tick's reading of it does not (on
-the simulated rig the instant at firing read up to 1.1 rpm off what the plant had). The
+1.46 rpm, 15 % of a 10 rpm difference. The plant holds the difference asked to about
+0.5 rpm (the drive follows a one-count step of the setpoint within a few ms), but one
+tick's reading of it does not (on the simulated rig the instant at firing read up to
+1.1 rpm off what the plant had). The
 mean of the readings over `[steps] dspeed_window_s` before firing is what the row
 records: a steady speed's 10 ms counts alternate between two levels in the proportion
 that puts their mean on it. The difference, not the output speed, is averaged: the drive
@@ -51,5 +52,4 @@ class WindowMean:
         n = len(self._hist)
         if not n:
             return math.nan
-        # Re-summed when short: the running sum's rounding stays far below an rpm.
-        return self._sum / n
+        return self._sum / n  # a running sum: its rounding stays far below an rpm

@@ -54,6 +54,16 @@ class Steps(FileModel):
     recover_dspeed_rpm: float = Field(20.0, gt=0)
     stop_ramp_timeout_s: float = Field(10.0, gt=0)
 
+    @model_validator(mode="after")
+    def _window(self) -> Steps:
+        if self.dspeed_window_s > self.dspeed_settle_s + self.arm_s + 1e-12:
+            raise ValueError(
+                f"dspeed_window_s: {self.dspeed_window_s:g} s must not exceed dspeed_settle_s "
+                f"+ arm_s = {self.dspeed_settle_s + self.arm_s:g} s: the difference recorded "
+                "at firing is the mean of the settled readings"
+            )
+        return self
+
 
 def _check_brake(v: float | None) -> None:
     if v is not None and not (math.isfinite(v) and v >= 0.0):

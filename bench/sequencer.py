@@ -711,8 +711,9 @@ class Sequencer:
                 self._fail_run("release: the valve's pressure switch never showed 'release'")
         elif step is _SET_DSPEED:
             target = self._target_dspeed()
-            self.rig.motor.set_speed_rpm(self.output_rpm - target)
-            err = (self.output_rpm - self.motor_rpm) - target
+            if self.output_rpm == self.output_rpm:  # no encoder speed: keep the last command
+                self.rig.motor.set_speed_rpm(self.output_rpm - target)
+            err = (self.output_rpm - self.motor_rpm) - target  # NaN breaks the hold
             self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
             if self._held(abs(err) < s.dspeed_tolerance_rpm, s.dspeed_settle_s):
                 self._enter(Step.ARM)
@@ -722,7 +723,8 @@ class Sequencer:
                     f"speed difference {target:+g} rpm not reached in {s.dspeed_timeout_s:g} s",
                 )
         elif step is _ARM:
-            self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
+            if self.output_rpm == self.output_rpm:  # else the check below stops the run
+                self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
             self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
             if self._elapsed() >= s.arm_s:
                 problem = self._arm_problem()

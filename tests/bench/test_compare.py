@@ -298,7 +298,7 @@ def test_recordings_without_commands_fall_back_to_the_scripted_procedure(plain: 
         return 1e3 * abs(at(mr_trace) - at(e.trace))
 
     found = model_engagement(e, p, "rig", "unilateral", phase_rad=phase)
-    # A quarter pitch away the peak comes tens of ms off: the estimate is what puts it on.
+    # The estimate puts the peak within 1.5 ms; a quarter pitch away it comes tens of ms off.
     pitch = p.synchronizer.pitch_rad
     off = model_engagement(e, p, "rig", "unilateral", phase_rad=(phase + pitch / 4) % pitch)
     assert peak_miss_ms(found.trace) < 1.5
