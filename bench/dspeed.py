@@ -2,15 +2,15 @@
 
 The set_dspeed and arm steps command the drive from the encoder driver's speed (counts
 over its 10 ms window, drivers.base.Encoder), which resolves 60 / (4096 x 0.01 s) =
-1.46 rpm, 15 % of a 10 rpm difference. The plant holds the difference asked to about
-0.5 rpm (the drive follows a one-count step of the setpoint within a few ms), but one
-tick's reading of it does not (on the simulated rig the instant at firing read up to
-1.1 rpm off what the plant had). The
-mean of the readings over `[steps] dspeed_window_s` before firing is what the row
-records: a steady speed's 10 ms counts alternate between two levels in the proportion
-that puts their mean on it. The difference, not the output speed, is averaged: the drive
-follows the coasting output, so the difference does not drift with the coast. At
-firing the sequencer holds the drive at the speed the motor has, not at that last setpoint.
+1.46 rpm, 15 % of a 10 rpm difference. The drive follows the setpoint's one-count steps
+within a few ms, so the plant holds the difference asked to a fraction of a count, but
+one tick's reading of it does not (on the simulated rig the instant at firing read up
+to 1.1 rpm off what the plant had). The mean of the readings over `[steps]
+dspeed_window_s` before firing is what the row records: a steady speed's 10 ms counts
+alternate between two levels in the proportion that puts their mean on it. The
+difference, not the output speed, is averaged: the drive follows the coasting output, so
+the difference does not drift with the coast. At firing the sequencer holds the drive at
+the speed the motor has, not at that last setpoint.
 """
 
 from __future__ import annotations
