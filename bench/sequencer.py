@@ -655,8 +655,8 @@ class Sequencer:
             self._dspeed_mean.clear()
         elif step is Step.FIRE:
             rig.valve.engage()
-            # Hold the drive where it is: the setpoint last followed one tick's 10 ms encoder
-            # speed, up to a count (1.46 rpm) off the difference the ramp-smoothed motor has.
+            # Hold the drive where it is: the last setpoint followed one tick's 10 ms encoder
+            # speed, which may carry a count's flip (1.46 rpm) the motor has not taken up.
             rig.motor.set_speed_rpm(self.motor_rpm)
             dspeed = self._dspeed_mean.mean
             self._detector = EngagementDetector(
@@ -710,11 +710,8 @@ class Sequencer:
             elif self._elapsed() > s.release_s + 1.0:
                 self._fail_run("release: the valve's pressure switch never showed 'release'")
         elif step is _SET_DSPEED:
-            target = self._target_dspeed()
-            if self.output_rpm == self.output_rpm:  # no encoder speed: keep the last command
-                self.rig.motor.set_speed_rpm(self.output_rpm - target)
+            target = self._track_dspeed()
             err = (self.output_rpm - self.motor_rpm) - target  # NaN breaks the hold
-            self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
             if self._held(abs(err) < s.dspeed_tolerance_rpm, s.dspeed_settle_s):
                 self._enter(Step.ARM)
             elif self._elapsed() > s.dspeed_timeout_s:
@@ -723,9 +720,7 @@ class Sequencer:
                     f"speed difference {target:+g} rpm not reached in {s.dspeed_timeout_s:g} s",
                 )
         elif step is _ARM:
-            if self.output_rpm == self.output_rpm:  # else the check below stops the run
-                self.rig.motor.set_speed_rpm(self.output_rpm - self._target_dspeed())
-            self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
+            self._track_dspeed()  # a NaN encoder speed: arm's check below stops the run
             if self._elapsed() >= s.arm_s:
                 problem = self._arm_problem()
                 if problem:
@@ -810,6 +805,18 @@ class Sequencer:
         if self._recovering:
             return self.steps.recover_dspeed_rpm
         return self.condition.signed_dspeed_rpm
+
+    def _track_dspeed(self) -> float:
+        """Command the drive the difference away from the output side and add the tick's
+        reading of it to the mean recorded at firing; return the target difference.
+
+        Without an encoder speed (NaN) the last command stays in force.
+        """
+        target = self._target_dspeed()
+        if self.output_rpm == self.output_rpm:
+            self.rig.motor.set_speed_rpm(self.output_rpm - target)
+        self._dspeed_mean.update(self.t_ns, self.output_rpm - self.motor_rpm)
+        return target
 
     def _arm_problem(self) -> str:
         h = self.rig.torque_sensor.health()

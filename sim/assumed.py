@@ -130,8 +130,7 @@ ASSUMED: dict[str, Assumed] = {
         "in series with the springs, take most of the relative kinetic energy). The prong's "
         "~1 mrad press into the ring flank (App. A, k_sr) adds to the deflection, so up to "
         "16000 Nm/rad opens it (20000 does not); 2.2-2.4 mrad would make 13000 the stiffest "
-        "that engages "
-        "(docs/model.md, unilateral section, says why it is not changed)",
+        "that engages (docs/model.md, unilateral section, says why it is not changed)",
     ),
     "u_dog_chamfer_axial_m": Assumed(
         0.05e-3,
