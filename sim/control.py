@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from sim.contact import step
-from sim.jit import inline
+from sim.jit import inline, kernel
 from sim.layout import (
     D_FDIR,
     D_GEAR,
@@ -88,49 +88,84 @@ def torque_up(goal_nm: float, x: float, profile: int) -> float:
     return goal_nm * step(x, 0.0, 1.0, 0.0, 1.0)
 
 
-@inline
-def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
-    """Set motor torque and shift force for this step: SHIFT phases I-V of ch. 9.4."""
+@kernel
+def advance(y, d, p, t: float, shift_to, ev, cnt) -> None:
+    """Leave the current SHIFT phase for the next one (once per phase, not every step).
+
+    Called from the integrator's loop itself, not from inside the inlined shift_step:
+    there, the transition code made every step of a shift about 1.7x slower, though it
+    runs once a phase (docs/decisions.md). A phase left with the motor torque to be zero
+    (I, III, IV) sets it here.
+    """
     phase = int(d[D_PHASE])
-    k = int(d[D_SHIFT_K])
-    profile = int(p[PROFILE])
-    tm = d[D_TM]
     if phase == 0:
-        tm = d[D_TGOAL]
-        if k < shift_to.shape[0] and t >= shift_t[k]:
-            phase = 1
-            d[D_T0] = t
-            d[D_TSTART] = tm
-            _log(ev, cnt, t, EV_PHASE, 1.0)
+        d[D_T0] = t
+        d[D_TSTART] = d[D_TGOAL]
+        phase = 1
+    elif phase == 1:
+        # (II) Release the synchronizer: the sleeve is pulled back to neutral.
+        d[D_TM] = 0.0
+        d[D_FDIR] = -1.0
+        release(d)
+        phase = 2
+    elif phase == 2:
+        # (III) Active speed synchronisation on the target gear.
+        g = int(shift_to[int(d[D_SHIFT_K])])
+        d[D_GEAR] = g
+        d[D_FDIR] = 0.0
+        d[D_KG] = 0.0
+        d[D_SIDE] = 0.0
+        wg0 = y[W_GIN] / p[G1 + g]
+        d[D_WG0] = wg0
+        # Bilateral: approach from the side the dog gear is on. Unilateral: the dog gear
+        # must end slower than the sleeve (ch. 3.2, eq. 5.2's target theta_s - dtheta).
+        d[D_SGN] = 1.0 if wg0 >= y[W_S] and p[VARIANT] == 0.0 else -1.0
+        d[D_INTEG] = 0.0
+        d[D_T0] = t
+        phase = 3
+    elif phase == 3:
+        # (IV) Engage: motor torque zero, shift force on (L = 1, transition z0).
+        d[D_TM] = 0.0
+        d[D_FDIR] = 1.0
+        begin_engagement(y, d, p, int(d[D_GEAR]))
+        phase = 4
+    elif phase == 4:
+        # (V) Motor torque restoration.
+        d[D_TM] = 0.0
+        d[D_T0] = t
+        d[D_TGOAL] = p[T_DEM] if p[RESTORE] > 0.0 else 0.0
+        phase = 5
+    else:
+        d[D_T_V_END] = t
+        d[D_SHIFT_K] += 1.0
+        phase = 0
+    d[D_PHASE] = phase
+    _log(ev, cnt, t, EV_PHASE, float(phase))
+
+
+STEP_ON, STEP_ADVANCE, STEP_NUDGE = 0, 1, 2
+
+
+@inline
+def shift_step(y, d, p, t: float) -> int:
+    """Set this step's motor torque in SHIFT phases I-V (ch. 9.4); say what happens next.
+
+    Returns STEP_ADVANCE when the phase ends at this step (the caller runs advance),
+    STEP_NUDGE when the head-on-head nudge starts (the caller logs it), else STEP_ON.
+    Only the per-step work is here: the torque and speed profiles and the PI loop.
+    """
+    phase = int(d[D_PHASE])
+    out = STEP_ON
+    tm = 0.0
     if phase == 1:
         # (I) Motor torque reduction, eq. 5.1 / 9.27.
         x = (t - d[D_T0]) / p[TQ_PH]
-        tm = torque_down(d[D_TSTART], x, profile)
+        tm = torque_down(d[D_TSTART], x, int(p[PROFILE]))
         if x >= 1.0:
-            # (II) Release the synchronizer: the sleeve is pulled back to neutral.
-            phase = 2
-            tm = 0.0
-            d[D_FDIR] = -1.0
-            release(d)
-            _log(ev, cnt, t, EV_PHASE, 2.0)
+            out = STEP_ADVANCE  # -> II
     elif phase == 2:
-        tm = 0.0
         if d[D_MODE] == M_NEUTRAL:
-            # (III) Active speed synchronisation on the target gear.
-            g = int(shift_to[k])
-            d[D_GEAR] = g
-            d[D_FDIR] = 0.0
-            d[D_KG] = 0.0
-            d[D_SIDE] = 0.0
-            wg0 = y[W_GIN] / p[G1 + g]
-            d[D_WG0] = wg0
-            # Bilateral: approach from the side the dog gear is on. Unilateral: the dog gear
-            # must end slower than the sleeve (ch. 3.2, eq. 5.2's target theta_s - dtheta).
-            d[D_SGN] = 1.0 if wg0 >= y[W_S] and p[VARIANT] == 0.0 else -1.0
-            d[D_INTEG] = 0.0
-            d[D_T0] = t
-            phase = 3
-            _log(ev, cnt, t, EV_PHASE, 3.0)
+            out = STEP_ADVANCE  # -> III
     elif phase == 3:
         g = int(d[D_GEAR])
         gam = p[G1 + g]
@@ -151,14 +186,8 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
         else:
             ready = abs(w_g - w_s) <= p[DW_THR]
         if ready:
-            # (IV) Engage: motor torque zero, shift force on (L = 1, transition z0).
-            phase = 4
-            tm = 0.0
-            d[D_FDIR] = 1.0
-            begin_engagement(y, d, p, g)
-            _log(ev, cnt, t, EV_PHASE, 4.0)
+            out = STEP_ADVANCE  # -> IV
     elif phase == 4:
-        tm = 0.0
         mode = d[D_MODE]
         on_tooth = mode == M_RHEAD or mode == M_RCHAM or mode == M_DHEAD or mode == M_DCHAM
         if d[D_NUDGING] == 0.0 and d[D_HEADT] > p[NUDGE_AFTER] and p[VARIANT] == 0.0:
@@ -166,7 +195,7 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             # and keeps turning it until the prong has slid off the dog tooth.
             d[D_NUDGING] = 1.0
             d[D_INTEG] = 0.0
-            _log(ev, cnt, t, EV_NUDGE, d[D_SGN])
+            out = STEP_NUDGE
         elif not on_tooth:
             d[D_NUDGING] = 0.0
         if d[D_NUDGING] > 0.0:
@@ -179,23 +208,27 @@ def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
             err = gam * (y[W_S] + d[D_SGN] * w_hold) - y[W_GIN]
             tm = pi_torque(err, d, p, p[NUDGE_T])
         if d[D_LOCK] > 0.0:
-            # (V) Motor torque restoration.
-            phase = 5
-            tm = 0.0
-            d[D_T0] = t
-            d[D_TGOAL] = p[T_DEM] if p[RESTORE] > 0.0 else 0.0
-            _log(ev, cnt, t, EV_PHASE, 5.0)
+            out = STEP_ADVANCE  # -> V
     elif phase == 5:
         x = (t - d[D_T0]) / p[TQ_PH]
-        tm = torque_up(d[D_TGOAL], x, profile)
+        tm = torque_up(d[D_TGOAL], x, int(p[PROFILE]))
         if x >= 1.0:
-            phase = 0
-            d[D_T_V_END] = t
-            d[D_SHIFT_K] = k + 1
-            _log(ev, cnt, t, EV_PHASE, 0.0)
-    if tm > p[TLIM]:
-        tm = p[TLIM]
-    elif tm < -p[TLIM]:
-        tm = -p[TLIM]
-    d[D_TM] = tm
-    d[D_PHASE] = phase
+            out = STEP_ADVANCE  # -> phase 0, the next shift
+    d[D_TM] = max(-p[TLIM], min(p[TLIM], tm))
+    return out
+
+
+def shift_control(y, d, p, t: float, shift_to, shift_t, ev, cnt) -> None:
+    """One step of the shift control as the integrator's loop runs it (benchmarks/sim.py's
+    plain-Python baseline calls this; the kernel spells the same lines out in its loop)."""
+    k = int(d[D_SHIFT_K])
+    if d[D_PHASE] == 0.0:
+        d[D_TM] = max(-p[TLIM], min(p[TLIM], d[D_TGOAL]))
+        if not (k < shift_to.shape[0] and t >= shift_t[k]):
+            return
+        advance(y, d, p, t, shift_to, ev, cnt)  # -> I
+    out = shift_step(y, d, p, t)
+    if out == STEP_ADVANCE:
+        advance(y, d, p, t, shift_to, ev, cnt)
+    elif out == STEP_NUDGE:
+        _log(ev, cnt, t, EV_NUDGE, d[D_SGN])

@@ -8,7 +8,7 @@ axial mode, stage labels) runs at step boundaries, never inside the right-hand s
 from __future__ import annotations
 
 from sim import powertrain as pt
-from sim.control import pi_torque, shift_control
+from sim.control import STEP_ADVANCE, STEP_NUDGE, advance, pi_torque, shift_step
 from sim.jit import inline, kernel
 from sim.layout import (
     CA,
@@ -21,6 +21,7 @@ from sim.layout import (
     D_LOCK,
     D_MODE,
     D_PHASE,
+    D_SGN,
     D_SHIFT_K,
     D_STAGE,
     D_SUB,
@@ -30,6 +31,7 @@ from sim.layout import (
     D_TM_EXT,
     D_WCMD,
     DT,
+    EV_NUDGE,
     EXT_SPEED,
     FA,
     GD,
@@ -61,7 +63,7 @@ from sim.layout import (
     W_V,
     X_S,
 )  # fmt: skip
-from sim.synchronizer import ring_spring, sync_torques, update_axial
+from sim.synchronizer import _log, ring_spring, sync_torques, update_axial
 from sim.unilateral import axial_damping_u
 
 
@@ -176,7 +178,15 @@ def run(
                 d[D_TM] = d[D_TM_EXT]
             d[D_FDIR] = d[D_FEXT]
         elif d[D_PHASE] != 0.0 or (k_shift < n_shifts and t >= shift_t[k_shift]):
-            shift_control(y, d, p, t, shift_to, shift_t, ev, cnt)
+            # sim.control.shift_control, spelled out: advance() must be called from here,
+            # not from inside an inlined function (see its docstring).
+            if d[D_PHASE] == 0.0:
+                advance(y, d, p, t, shift_to, ev, cnt)  # a shift starts: phase I
+            out = shift_step(y, d, p, t)
+            if out == STEP_ADVANCE:
+                advance(y, d, p, t, shift_to, ev, cnt)
+            elif out == STEP_NUDGE:
+                _log(ev, cnt, t, EV_NUDGE, d[D_SGN])
             k_shift = int(d[D_SHIFT_K])
         else:
             # Between shifts (phase 0) the control only holds the demand: the same as

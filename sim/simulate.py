@@ -68,9 +68,30 @@ def _entry_point(args: tuple[Any, ...]) -> Callable[..., tuple[float, int]]:
         return run
 
 
+# run()'s entry point for a Plant's arguments, by the length of the parameter tuple: every
+# Plant passes the same types (its own arrays, a record buffer, a tuple of that length), so
+# one lookup serves them all (it takes about a millisecond: numba types 113 floats).
+_ENTRY_POINTS: dict[int, Callable[..., tuple[float, int]]] = {}
+
+
+def _plant_entry_point(args: tuple[Any, ...]) -> Callable[..., tuple[float, int]]:
+    key = len(args[2])
+    fn = _ENTRY_POINTS.get(key)
+    if fn is None:
+        fn = _ENTRY_POINTS[key] = _entry_point(args)
+    return fn
+
+
 def record_buffer(n_samples: int) -> np.ndarray:
     """Room for n_samples recorded samples: one row per channel (layout.CHANNELS)."""
     return np.empty((L.NCH, n_samples))
+
+
+def _like_record_buffer(rec: np.ndarray) -> bool:
+    """rec has the numba type of record_buffer's arrays (2-D float64, C order, writable)."""
+    f = rec.flags
+    plain = f.c_contiguous and f.writeable and f.aligned
+    return bool(plain and rec.dtype == np.float64 and rec.ndim == 2)
 
 
 def recorded_channels(rec: np.ndarray, k: int) -> dict[str, np.ndarray]:
@@ -247,6 +268,7 @@ class Plant:
         self._gammas = (float(p[L.G1]), float(p[L.G2]), float(p[L.G3]))
         self._on_rig = bool(p[L.TOPO] == L.TOPO_RIG)
         self._fixed_run: Callable[..., tuple[float, int]] | None = None
+        self._plain_rec: np.ndarray | None = None  # the last buffer of record_buffer's type
 
     def set_brake_field_current_a(self, current_a: float) -> None:
         """Set the rig's eddy-current brake to this field current from the next step on.
@@ -362,7 +384,8 @@ class Plant:
                 f"rec of shape {rec.shape}: need ({L.NCH}, samples), see record_buffer()"
             )
         k = self._run(n_steps, rec, k_rec)
-        check_finite(self._y, self._t, self._p[L.DT])
+        if not math.isfinite(sum(self._y.tolist())):  # cheaper than numpy on 20 values
+            check_finite(self._y, self._t, self._p[L.DT])
         return k
 
     def advance_outputs(self, n_steps: int) -> PlantOutputs:
@@ -370,19 +393,26 @@ class Plant:
 
         One copy of the state serves both the finiteness check and the outputs.
         """
-        fixed = self._fixed_run
-        if fixed is None:
-            self._run(n_steps, self._rec, 0)  # compiled (or loaded) for these types by now
-            self._fixed_run = _entry_point(self._args(n_steps, self._rec, 0))
-        else:
-            self._t = fixed(*self._args(n_steps, self._rec, 0))[0]
+        self._run(n_steps, self._rec, 0)
         y = self._y.tolist()
         if not math.isfinite(sum(y)):
             check_finite(self._y, self._t, self._p[L.DT])
         return self._outputs(y)
 
     def _run(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
-        self._t, k = run(*self._args(n_steps, rec, k_rec))
+        args = self._args(n_steps, rec, k_rec)
+        fixed = self._fixed_run
+        plain = rec is self._plain_rec or _like_record_buffer(rec)
+        if plain:
+            self._plain_rec = rec  # a caller passes the same buffer tick after tick
+        if fixed is not None and plain:
+            # The entry point found for the first buffer serves every buffer of the same
+            # numba type; another type goes through the dispatcher.
+            self._t, k = fixed(*args)
+        else:
+            self._t, k = run(*args)  # compiled (or loaded) for these types by now
+            if plain and fixed is None:
+                self._fixed_run = _plant_entry_point(args)
         return int(k)
 
     def _args(self, n_steps: int, rec: np.ndarray, k_rec: int) -> tuple[Any, ...]:

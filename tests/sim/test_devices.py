@@ -334,6 +334,7 @@ def test_the_every_tick_entry_point_steps_as_the_dispatcher_does(
     first = trajectory(direct)
     assert direct._fixed_run is not None and direct._fixed_run is not simulate.run
     monkeypatch.setattr(simulate, "_entry_point", lambda _args: simulate.run)
+    monkeypatch.setattr(simulate, "_ENTRY_POINTS", {})  # not the one the first plant found
     via_dispatcher = Plant(**kw)
     assert trajectory(via_dispatcher) == first
     assert via_dispatcher._fixed_run is simulate.run
