@@ -63,7 +63,7 @@ from sim.layout import (
     W_V,
     X_S,
 )  # fmt: skip
-from sim.synchronizer import _log, ring_spring, sync_torques, update_axial
+from sim.synchronizer import _log, axial_step, log_axial, ring_spring, sync_torques
 from sim.unilateral import axial_damping_u
 
 
@@ -198,7 +198,9 @@ def run(
         for j in range(NPOS):
             y[j] += dt * y[NPOS + j]  # ... then positions from the new rates
         t = t0 + (i + 1) * dt  # no drift from summing dt
-        update_axial(y, d, p, t, ev, cnt)
+        code = axial_step(y, d, p)  # sim.synchronizer.update_axial, spelled out
+        if code:
+            log_axial(d, t, code, ev, cnt)
         since_rec += 1
         if since_rec == rec_every:
             since_rec = 0

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from sim.contact import V_EPS, W_EPS, chamfer_force, impact
-from sim.jit import inline
+from sim.jit import inline, kernel
 from sim.layout import (
     CA,
     CLR,
@@ -289,19 +289,26 @@ def label(y, d, p):
     return 5, ab_c
 
 
+AX_LOCKED, AX_RELABELED = 1, 2
+
+
 @inline
-def update_axial(y, d, p, t: float, ev, cnt) -> None:
-    """Advance the sleeve's discrete axial mode at a step boundary (Table 9.1 transitions)."""
+def axial_step(y, d, p) -> int:
+    """Advance the sleeve's discrete axial mode at a step boundary (Table 9.1 transitions).
+
+    Returns AX_LOCKED if the sleeve locked at this step, plus AX_RELABELED if the stage
+    labels changed: the caller logs them (update_axial), outside this inlined function.
+    """
     g = int(d[D_GEAR])
     if g < 0:
-        return
+        return 0
     if d[D_LOCK] > 0.0:
         # Stage 6: enforce eq. 9.26 exactly against round-off.
         y[W_S] = y[W_GIN] * p[IG1 + g]
         y[W_R + g] = y[W_S]
         if d[D_STAGE] != (7.0 if p[VARIANT] > 0.0 else 6.0):
-            _relabel(y, d, p, t, ev, cnt)
-        return
+            return _relabel(y, d, p)
+        return 0
     fdir = d[D_FDIR]
     mode = int(d[D_MODE])
     x = y[X_S]
@@ -315,11 +322,9 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
             mode = M_NEUTRAL
         y[X_S] = x
         d[D_MODE] = mode
-        _relabel(y, d, p, t, ev, cnt)
-        return
+        return _relabel(y, d, p)
     if fdir == 0.0 and mode == M_NEUTRAL:
-        _relabel(y, d, p, t, ev, cnt)
-        return
+        return _relabel(y, d, p)
     # From here the shift force pushes or is off: either way the teeth stop the prong.
     fa = p[FA] * fdir if fdir > 0.0 else 0.0
     if p[VARIANT] > 0.0:
@@ -334,12 +339,30 @@ def update_axial(y, d, p, t: float, ev, cnt) -> None:
     else:
         d[D_HEADT] = 0.0
     du = y[W_S] - y[W_GIN] * p[IG1 + g]
+    locked = 0
     if mode == M_BOTTOM:
         if abs(du) < p[LOCK_TOL] or du * d[D_DWPREV] < 0.0:
             lock(y, d, p, g)  # z5.5 / z5.6 / z5.7; phase 7 (eq. 4.32)
-            _log(ev, cnt, t, EV_LOCK, float(g + 1))
+            locked = AX_LOCKED
     d[D_DWPREV] = du
-    _relabel(y, d, p, t, ev, cnt)
+    return locked + _relabel(y, d, p)
+
+
+@kernel
+def log_axial(d, t: float, code: int, ev, cnt) -> None:
+    """Log what axial_step reported: the lock-up, then the new stage."""
+    if code & AX_LOCKED:
+        _log(ev, cnt, t, EV_LOCK, d[D_GEAR] + 1.0)
+    if code & AX_RELABELED:
+        _log(ev, cnt, t, EV_STAGE, d[D_STAGE] * 10.0 + d[D_SUB])
+
+
+def update_axial(y, d, p, t: float, ev, cnt) -> None:
+    """axial_step and its log, as the kernel's loop runs them (for benchmarks/sim.py's
+    plain-Python baseline)."""
+    code = axial_step(y, d, p)
+    if code:
+        log_axial(d, t, code, ev, cnt)
 
 
 @inline
@@ -449,9 +472,11 @@ def _log(ev, cnt, t: float, code: int, value: float) -> None:
 
 
 @inline
-def _relabel(y, d, p, t: float, ev, cnt) -> None:
+def _relabel(y, d, p) -> int:
+    """Set the stage labels of Table 9.1 for the state as it is; AX_RELABELED if they changed."""
     stage, sub = label(y, d, p)
     if stage != d[D_STAGE] or sub != d[D_SUB]:
         d[D_STAGE] = stage
         d[D_SUB] = sub
-        _log(ev, cnt, t, EV_STAGE, stage * 10.0 + sub)
+        return AX_RELABELED
+    return 0
