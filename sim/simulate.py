@@ -285,6 +285,7 @@ class Plant:
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_fixed_run"] = None  # a compiled entry point does not pickle; found anew
+        state["_plain_rec"] = None  # a caller's buffer is not the plant's to carry along
         return state
 
     @property

@@ -338,4 +338,6 @@ def test_the_every_tick_entry_point_steps_as_the_dispatcher_does(
     via_dispatcher = Plant(**kw)
     assert trajectory(via_dispatcher) == first
     assert via_dispatcher._fixed_run is simulate.run
-    assert pickle.loads(pickle.dumps(direct))._fixed_run is None  # found anew after a pickle
+    copy = pickle.loads(pickle.dumps(direct))
+    assert copy._fixed_run is None and copy._plain_rec is None  # found anew after a pickle
+    assert trajectory(copy) == trajectory(direct)  # the copy steps on as the original does
