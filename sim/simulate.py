@@ -268,7 +268,6 @@ class Plant:
         self._gammas = (float(p[L.G1]), float(p[L.G2]), float(p[L.G3]))
         self._on_rig = bool(p[L.TOPO] == L.TOPO_RIG)
         self._fixed_run: Callable[..., tuple[float, int]] | None = None
-        self._plain_rec: np.ndarray | None = None  # the last buffer of record_buffer's type
 
     def set_brake_field_current_a(self, current_a: float) -> None:
         """Set the rig's eddy-current brake to this field current from the next step on.
@@ -285,7 +284,6 @@ class Plant:
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_fixed_run"] = None  # a compiled entry point does not pickle; found anew
-        state["_plain_rec"] = None  # a caller's buffer is not the plant's to carry along
         return state
 
     @property
@@ -384,7 +382,17 @@ class Plant:
             raise ValueError(
                 f"rec of shape {rec.shape}: need ({L.NCH}, samples), see record_buffer()"
             )
-        k = self._run(n_steps, rec, k_rec)
+        if rec.dtype != np.float64 or not rec.flags.writeable:
+            raise ValueError(
+                f"rec of dtype {rec.dtype}{'' if rec.flags.writeable else ', read-only'}: "
+                "need a writable float64 buffer, see record_buffer()"
+            )
+        for name, v in (("n_steps", n_steps), ("k_rec", k_rec)):
+            # The compiled entry point takes whole numbers as they come (1.5 as 1), so
+            # check here what numba's dispatcher would have refused.
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{name} = {v!r}: must be a whole number >= 0")
+        k = self._run(int(n_steps), rec, int(k_rec))
         if not math.isfinite(sum(self._y.tolist())):  # cheaper than numpy on 20 values
             check_finite(self._y, self._t, self._p[L.DT])
         return k
@@ -403,9 +411,7 @@ class Plant:
     def _run(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
         args = self._args(n_steps, rec, k_rec)
         fixed = self._fixed_run
-        plain = rec is self._plain_rec or _like_record_buffer(rec)
-        if plain:
-            self._plain_rec = rec  # a caller passes the same buffer tick after tick
+        plain = _like_record_buffer(rec)  # every call: a buffer's flags can change
         if fixed is not None and plain:
             # The entry point found for the first buffer serves every buffer of the same
             # numba type; another type goes through the dispatcher.

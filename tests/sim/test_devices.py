@@ -339,5 +339,30 @@ def test_the_every_tick_entry_point_steps_as_the_dispatcher_does(
     assert trajectory(via_dispatcher) == first
     assert via_dispatcher._fixed_run is simulate.run
     copy = pickle.loads(pickle.dumps(direct))
-    assert copy._fixed_run is None and copy._plain_rec is None  # found anew after a pickle
+    assert copy._fixed_run is None  # found anew after a pickle
     assert trajectory(copy) == trajectory(direct)  # the copy steps on as the original does
+
+
+def test_advance_checks_its_buffer_and_counts_on_every_call() -> None:
+    # The compiled entry point found for the first buffer skips numba's type checks, so
+    # advance() makes them itself, every call: a buffer made read-only or retyped in
+    # place, or a fractional count, is refused and nothing is written.
+    from sim.simulate import Plant, record_buffer
+
+    plant = Plant(topology="rig", synchronizer="unilateral", motor_rpm=500.0)
+    rec = record_buffer(200)
+    assert plant.advance(50, rec, 0) == 10  # one sample per 5 steps of 20 us
+    t_before = plant.t_s
+    frozen = rec.copy()
+    rec.flags.writeable = False
+    with pytest.raises(ValueError, match="read-only"):
+        plant.advance(50, rec, 10)
+    rec.flags.writeable = True
+    as_int = rec.view(np.int64)
+    with pytest.raises(ValueError, match="dtype int64"):
+        plant.advance(50, as_int, 10)
+    for n_steps, k_rec in ((50, 1.5), (2.0, 10), (-1, 0), (True, 10)):
+        with pytest.raises(ValueError, match="whole number"):
+            plant.advance(n_steps, rec, k_rec)  # type: ignore[arg-type]
+    assert np.array_equal(rec, frozen, equal_nan=True) and plant.t_s == t_before
+    assert plant.advance(np.int64(50), rec, np.int64(10)) == 20  # numpy integers are whole
