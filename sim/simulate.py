@@ -411,7 +411,8 @@ class Plant:
     def _run(self, n_steps: int, rec: np.ndarray, k_rec: int) -> int:
         args = self._args(n_steps, rec, k_rec)
         fixed = self._fixed_run
-        plain = _like_record_buffer(rec)  # every call: a buffer's flags can change
+        # Every call: a caller's buffer can change its flags; the plant's own cannot.
+        plain = rec is self._rec or _like_record_buffer(rec)
         if fixed is not None and plain:
             # The entry point found for the first buffer serves every buffer of the same
             # numba type; another type goes through the dispatcher.
