@@ -88,10 +88,10 @@ def record_buffer(n_samples: int) -> np.ndarray:
 
 
 def _like_record_buffer(rec: np.ndarray) -> bool:
-    """rec has the numba type of record_buffer's arrays (2-D float64, C order, writable)."""
+    """rec, which Plant.advance has checked is a writable 2-D float64 buffer, also has
+    record_buffer's memory layout (C order, aligned), and so its numba type."""
     f = rec.flags
-    plain = f.c_contiguous and f.writeable and f.aligned
-    return bool(plain and rec.dtype == np.float64 and rec.ndim == 2)
+    return bool(f.c_contiguous and f.aligned)
 
 
 def recorded_channels(rec: np.ndarray, k: int) -> dict[str, np.ndarray]:
